@@ -1,0 +1,1 @@
+"""Pure component models: each module holds a frozen parameter dataclass, state dataclasses and pure functions."""

@@ -1,0 +1,1 @@
+"""Report generators (each writes under reports/)."""
