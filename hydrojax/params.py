@@ -66,3 +66,27 @@ def param_rows(obj, prefix: str = "") -> list[dict]:
             rows.append(dict(path=path, unit=m["unit"], default=value, min=m["lo"], max=m["hi"],
                              description=m["doc"], derived_from=m["derived_from"]))
     return rows
+
+
+def get_path(obj, path: str):
+    """The value at a dotted path (``"accumulator.volume"``); KeyError naming the first unknown part."""
+    cur = obj
+    for i, part in enumerate(path.split(".")):
+        if not is_pytree_dataclass(cur) or part not in {f.name for f in dataclasses.fields(cur)}:
+            raise KeyError(f"unknown parameter path {path!r} (no {part!r} under {'.'.join(path.split('.')[:i]) or 'the design'})")
+        cur = getattr(cur, part)
+    return cur
+
+
+def replace_paths(obj, **updates):
+    """A copy of ``obj`` with each dotted path replaced: ``replace_paths(d, **{"accumulator.volume": 0.1})``."""
+    for path, value in updates.items():
+        get_path(obj, path)  # validates the whole path first
+        obj = _replace_one(obj, path.split("."), value)
+    return obj
+
+
+def _replace_one(obj, parts, value):
+    head, rest = parts[0], parts[1:]
+    new = value if not rest else _replace_one(getattr(obj, head), rest, value)
+    return dataclasses.replace(obj, **{head: new})

@@ -47,3 +47,28 @@ def test_safe_functions_have_finite_gradients_at_zero():
                lambda v: smooth_abs(v, 1e-3), lambda v: smooth_sign(v, 1e-3), lambda v: smooth_max(v, 0.0, 1e-3)):
         assert np.isfinite(fn(0.0)) and np.isfinite(jax.grad(fn)(0.0))
     assert safe_sqrt(4.0) == pytest.approx(2.0, abs=1e-6)
+
+
+def test_dotted_paths_and_param_rows():
+    from hydrojax.params import get_path, param, param_rows, pytree_dataclass, replace_paths, static
+
+    @pytree_dataclass
+    class Inner:
+        volume: float = param(0.0757, "m^3", 0.001, 1.0, "shell volume")
+        n: int = static(3)
+
+    @pytree_dataclass
+    class Outer:
+        acc: Inner = Inner()
+        mass: float = param(3629.0, "kg", 500.0, 20000.0, "vehicle mass")
+
+    d = Outer()
+    assert get_path(d, "acc.volume") == 0.0757
+    d2 = replace_paths(d, **{"acc.volume": 0.1, "mass": 3000.0})
+    assert d2.acc.volume == 0.1 and d2.mass == 3000.0 and d.acc.volume == 0.0757
+    with pytest.raises(KeyError, match="'volum'"):
+        get_path(d, "acc.volum")
+    rows = param_rows(d)
+    assert [r["path"] for r in rows] == ["acc.volume", "mass"] and rows[0]["unit"] == "m^3"
+    leaves = jax.tree_util.tree_leaves(d)
+    assert len(leaves) == 2     # the static count is not a leaf
