@@ -29,7 +29,7 @@ def unstack(tree, n):
 
 def assert_vmap_equals_loop(fn, batched_args, n, rtol=1e-5, atol=0.0):
     """``jax.vmap(fn)`` over the leading axis of every arg equals a Python loop of ``jax.jit(fn)``."""
-    out_v = jax.vmap(fn)(*batched_args)
+    out_v = jax.jit(jax.vmap(fn))(*batched_args)
     jf = jax.jit(fn)
     outs = [jf(*[jax.tree_util.tree_map(lambda x: x[i], a) for a in batched_args]) for i in range(n)]
     tree_allclose(out_v, stack(outs), rtol=rtol, atol=atol)
