@@ -1,0 +1,544 @@
+"""Engine and engine-pump shaft (SPEC §3.1, paper §2.1.1, eq. 1).
+
+What it models:
+
+- **Fuel**: a fuel-rate map (kg/s inside the code, g/s in the CSV) over (speed rad/s, brake torque N m) on a regular
+  grid, bilinear (:func:`fuel_rate`); zero when off. BSFC is never tabulated (infinite at zero torque).
+- **WOT**: a wide-open-throttle torque curve over speed (regular grid, linear). Its power ``omega*WOT(omega)`` must rise
+  to one maximum (rated) and fall after it; :func:`engine_params` checks this, because the operating point relies on it.
+- **Min-BSFC line**: for each power, the speed/torque with least fuel among ``idle <= omega <= WOT end``,
+  ``T <= WOT(omega)``. Derived once per map at construction (:func:`derive_line`, numpy brute force over a 1 rpm grid at
+  every power node), stored as three 1-D tables over power (speed, torque, fuel rate).
+- **Operating point** (hot path, :func:`operating_point`): the line point for the commanded power, subject to what the
+  pump absorbs now (``T <= t_pump_max``, ``omega <= omega_max``) and WOT. Structure used instead of a search: along an
+  iso-power curve the fuel rate is unimodal in speed (checked on the map by the tests and by :func:`iso_power_defect`),
+  and the speeds at which power P is feasible form one interval ``[P/t_pump_max, omega_cap]`` intersected with the WOT
+  window that already contains the line point (because WOT power is unimodal). So the least-fuel feasible point is the
+  line speed clipped to ``[P/t_pump_max, omega_cap]``. Where P itself is infeasible, P is first cut to
+  :func:`max_power`, the maximum over speed of ``omega*min(WOT(omega), t_pump_max)``, found exactly by evaluating every
+  WOT segment's candidates (its two ends, the crossing WOT = t_pump_max, the vertex of ``omega*WOT(omega)``): 4 per
+  segment, a fixed handful of multiply-adds, no search.
+- **Shaft dynamics** (eq. 1 with the time derivative the paper drops): ``J_eq*d(omega)/dt = T_shaft - T_pump``,
+  :func:`speed_step`. Torque follows its command at once (paper). ``T_shaft`` is the brake torque minus the accessory
+  torque when on, minus the engine's motoring drag when off (it spins down to rest).
+- **Speed control**: a PI on the pump load torque, output the pump displacement fraction ``x_pump`` in [0, 1]
+  (:func:`speed_control`): two degrees of freedom (a filtered speed reference whose acceleration torque is fed
+  forward with the engine torque, so the PI only corrects disturbances), back-calculation anti-windup. Gain choice:
+  poles of ``J s^2 + kp s + ki`` at -2 and -4 rad/s for J = 0.25 kg m^2 (kp = 6 J, ki = 8 J), well inside the
+  bandwidth of the pump's 80 ms displacement actuator (12.5 rad/s), so the loop stays damped with the lag.
+- **Start/stop latch** with minimum on and off times (:func:`on_off_step`) and the start costs (:func:`start_cost`).
+
+Pump sign convention. ``x_pump`` in [0, 1] is the pumping displacement fraction of the engine pump. In the
+pump/motor model's four-quadrant convention (``hydrojax.components.pump_motor``: ``t_shaft = x*d*dp - sign(omega)*
+t_loss``, pumping at omega > 0 is x < 0) the machine runs at ``x = -x_pump`` and its load on the crank is
+``T_pump = ratio*(x_pump*d*dp + t_loss)`` at pump speed ``ratio*omega`` (``ratio = pump_drive_ratio``, pump/engine
+speed). The wiring computes ``T_pump`` from that model and passes it to :func:`speed_step`; :func:`speed_control`
+needs only ``torque_per_x = ratio*d*dp`` and, optionally, the loss torque at the crank. :func:`pump_limits` gives the
+operating point's ``t_pump_max = pump_torque_fraction*ratio*d*dp`` (SPEC ``T_e <= d_p*dP*eta``) and
+``omega_max = omega_pump_rated/ratio``.
+
+Power accounting. ``power_cmd`` and the operating point are **engine brake power**. The accessory load
+(``accessory_power``) is taken from the crank when the engine is on, so the pump receives ``P - accessory_power``; the
+power management adds the accessory load to its command if it wants a net hydraulic power. The pump-torque limit is
+applied to the brake torque, which is conservative by the accessory torque (~5 N m at 2000 rpm). When the engine is
+off the caller takes the accessory load from the accumulator (SPEC §3.1). Fuel energy for the audit is
+``mass*lhv``; note the shipped map was generated with LHV = 42.9 MJ/kg, so changing ``lhv`` alone changes the
+implied engine efficiency.
+
+Simplifications: the spin-up at a start is instantaneous (the speed jumps to idle; its kinetic energy plus
+``start_loss`` is drawn from the accumulator); torque has no lag; the line is derived once per map and idle speed
+(:func:`rederive` after changing either).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import os
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..datafiles import data_file
+from ..params import param, pytree_dataclass, state, static
+from ..tables import RegularTable, interp, make_table
+from ..units import RPM
+
+__all__ = ["DEFAULT_MAP", "DEFAULT_WOT", "EngineParams", "EngineState", "engine_params", "rederive",
+           "load_map_csv", "load_wot_csv", "derive_line", "min_bsfc", "iso_power_defect", "init_state",
+           "wot_torque", "pump_limits", "max_power", "operating_point", "fuel_rate", "shaft_torque",
+           "speed_control", "speed_step", "on_off_step", "start_cost"]
+
+DEFAULT_MAP = "engine/v8_4p6_fuel_map.csv"
+DEFAULT_WOT = "engine/v8_4p6_wot.csv"
+
+_TINY_TORQUE = 1e-3     # N m: floor of divisions by a pump torque (t_pump_max, torque_per_x may be 0 at dp = 0)
+_TINY_SLOPE = 1e-9      # N m / (rad/s): a WOT segment flatter than this has no crossing or vertex
+
+
+def _table_field(unit: str, doc: str):
+    return dataclasses.field(metadata=dict(kind="data", unit=unit, doc=doc))
+
+
+@pytree_dataclass
+class EngineParams:
+    """Engine, its maps and derived min-BSFC line, the shaft and its speed controller, the start/stop latch."""
+    fuel_map: RegularTable = _table_field("kg/s over (rad/s, N m)", "fuel-rate map over (speed, brake torque)")
+    wot: RegularTable = _table_field("N m over rad/s", "wide-open-throttle torque over speed")
+    line_speed: RegularTable = _table_field("rad/s over W", "min-BSFC line: speed vs brake power (derived)")
+    line_torque: RegularTable = _table_field("N m over W", "min-BSFC line: torque vs brake power (derived)")
+    line_fuel: RegularTable = _table_field("kg/s over W", "min-BSFC line: fuel rate vs brake power (derived)")
+    j_eq: float = param(0.25, "kg m^2", 0.05, 3.0,
+                        "engine + pump inertia at the crank (estimate: V8 crank, rods, flexplate ~0.2, "
+                        "125 cc pump rotor and coupling ~0.05)")
+    omega_idle: float = param(650.0 * RPM, "rad/s", 500.0 * RPM, 1000.0 * RPM,
+                              "idle speed, lowest speed of the min-BSFC line (rederive() after changing)")
+    lhv: float = param(42.9e6, "J/kg", 42.6e6, 43.2e6, "gasoline lower heating value (fuel energy in the audit)")
+    fuel_density: float = param(745.0, "kg/m^3", 700.0, 780.0, "gasoline density (MPG)")
+    accessory_power: float = param(1.0e3, "W", 0.0, 10.0e3, "accessory load (from the crank when on)")
+    start_fuel: float = param(1.0e-3, "kg", 0.0, 10.0e-3,
+                              "fuel penalty per start (estimate: ~3 s of idle fuel, enrichment at first firing)")
+    start_loss: float = param(1.5e3, "J", 0.0, 20.0e3,
+                              "accumulator energy lost per start beyond the spin-up kinetic energy (estimate: "
+                              "~0.3 s cranking at idle against ~88 N m friction, plus pump losses)")
+    min_on_time: float = param(2.0, "s", 0.0, 60.0, "minimum time on after a start (estimate)")
+    min_off_time: float = param(1.0, "s", 0.0, 60.0, "minimum time off after a stop (estimate)")
+    kp: float = param(1.5, "N m s/rad", 0.0, 50.0,
+                      "speed PI proportional gain (pump load torque per rad/s of speed error; poles at -2, -4 "
+                      "rad/s with J = 0.25)")
+    ki: float = param(2.0, "N m/rad", 0.0, 200.0, "speed PI integral gain (pump load torque per rad of error)")
+    aw_time: float = param(0.1, "s", 1e-3, 10.0, "back-calculation anti-windup tracking time")
+    tau_ref: float = param(0.3, "s", 0.0, 5.0,
+                           "time constant of the speed reference filter (the PI tracks the filtered operating-point "
+                           "speed, with its acceleration torque fed forward)")
+    pump_drive_ratio: float = param(1.0, "-", 0.3, 3.0, "engine pump speed / engine speed")
+    pump_torque_fraction: float = param(0.95, "-", 0.5, 1.0,
+                                        "share of the pump's ideal full-displacement torque the operating point "
+                                        "may use (SPEC T_e <= d_p*dP*eta; the rest is speed-control authority)")
+    drag_off: float = param(88.0, "N m", 0.0, 300.0,
+                            "motoring friction torque when off (Willans l = 2.4 bar FMEP at 4.6 L)")
+    name: str = static("v8_4p6", "name of the map set (reports)")
+
+
+@pytree_dataclass
+class EngineState:
+    omega: jnp.ndarray = state("engine (crank) speed", "rad/s")
+    omega_ref: jnp.ndarray = state("filtered speed reference of the speed PI", "rad/s")
+    pi_integ: jnp.ndarray = state("speed PI integral term, as pump load torque", "N m")
+    on: jnp.ndarray = state("on/off latch, 0.0 or 1.0", "-")
+    t_switch: jnp.ndarray = state("time in the current on/off mode, saturating at max(min_on, min_off)", "s")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Loading and construction (numpy, once per design)
+# ----------------------------------------------------------------------------------------------------------------
+
+def _read_rows(path, kind: str, columns: tuple[str, ...]) -> tuple[str, np.ndarray]:
+    """Rows of the named numeric columns from a CSV (str/PathLike or importlib Traversable); errors name the file."""
+    if hasattr(path, "read_text") and not isinstance(path, (str, os.PathLike)):
+        text, label = path.read_text(encoding="utf-8"), str(path)
+    else:
+        with open(path, encoding="utf-8") as f:
+            text, label = f.read(), os.fspath(path)
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise ValueError(f"{kind} {label}: file is empty") from None
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise ValueError(f"{kind} {label}: missing column(s) {missing}; found {header}, expected {list(columns)}")
+    idx = [header.index(c) for c in columns]
+    rows = []
+    for lineno, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        try:
+            rows.append([float(row[i]) for i in idx])
+        except (ValueError, IndexError):
+            raise ValueError(f"{kind} {label}: line {lineno}: cannot read numbers from {row!r}") from None
+    if not rows:
+        raise ValueError(f"{kind} {label}: no data rows")
+    data = np.asarray(rows, dtype=np.float64)
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ValueError(f"{kind} {label}: non-finite value in column {columns[c]!r} at data row {r + 1} "
+                         f"(line {r + 2})")
+    return label, data
+
+
+def _regular_axis(values, kind, label, name, min_points=2):
+    axis = np.unique(values)
+    if len(axis) < min_points:
+        raise ValueError(f"{kind} {label}: {name} axis needs at least {min_points} distinct values, got {len(axis)}")
+    d = np.diff(axis)
+    if not np.allclose(d, d[0], rtol=1e-6, atol=0.0):
+        raise ValueError(f"{kind} {label}: {name} axis is not evenly spaced (steps from {d.min():g} to {d.max():g}); "
+                         f"a regular grid is required")
+    return axis
+
+
+def load_map_csv(path) -> RegularTable:
+    """Fuel map from a CSV with columns ``speed_rpm, torque_Nm, fuel_g_per_s`` (one row per grid point, any order).
+
+    Checks: a complete regular grid (every speed with every torque, once), finite values, nonnegative fuel; each error
+    names the file and the problem. Returns the table in SI: kg/s over (rad/s, N m).
+    """
+    kind = "fuel map"
+    label, data = _read_rows(path, kind, ("speed_rpm", "torque_Nm", "fuel_g_per_s"))
+    speeds = _regular_axis(data[:, 0], kind, label, "speed_rpm")
+    torques = _regular_axis(data[:, 1], kind, label, "torque_Nm")
+    neg = data[:, 2] < 0.0
+    if neg.any():
+        r = int(np.argmax(neg))
+        raise ValueError(f"{kind} {label}: negative fuel rate {data[r, 2]:g} g/s at {data[r, 0]:g} rpm, "
+                         f"{data[r, 1]:g} N m (data row {r + 1})")
+    i = np.searchsorted(speeds, data[:, 0])
+    j = np.searchsorted(torques, data[:, 1])
+    count = np.zeros((len(speeds), len(torques)), dtype=np.int64)
+    np.add.at(count, (i, j), 1)
+    if (count > 1).any():
+        a, b = np.argwhere(count > 1)[0]
+        raise ValueError(f"{kind} {label}: duplicate grid point ({speeds[a]:g} rpm, {torques[b]:g} N m)")
+    if (count == 0).any():
+        a, b = np.argwhere(count == 0)[0]
+        raise ValueError(f"{kind} {label}: incomplete grid: {int((count == 0).sum())} of {count.size} "
+                         f"(speed, torque) points missing, e.g. ({speeds[a]:g} rpm, {torques[b]:g} N m)")
+    fuel = np.empty_like(count, dtype=np.float64)
+    fuel[i, j] = data[:, 2] * 1e-3     # g/s -> kg/s
+    return make_table([speeds * RPM, torques], fuel)
+
+
+def load_wot_csv(path) -> RegularTable:
+    """WOT curve from a CSV with columns ``speed_rpm, torque_Nm`` on an evenly spaced speed grid, torque > 0.
+
+    Returns N m over rad/s.
+    """
+    kind = "WOT curve"
+    label, data = _read_rows(path, kind, ("speed_rpm", "torque_Nm"))
+    order = np.argsort(data[:, 0])
+    data = data[order]
+    if len(np.unique(data[:, 0])) != len(data):
+        raise ValueError(f"{kind} {label}: duplicate speeds")
+    _regular_axis(data[:, 0], kind, label, "speed_rpm")
+    if (data[:, 1] <= 0.0).any():
+        r = int(np.argmax(data[:, 1] <= 0.0))
+        raise ValueError(f"{kind} {label}: torque must be > 0, got {data[r, 1]:g} N m at {data[r, 0]:g} rpm")
+    return make_table([data[:, 0] * RPM], data[:, 1])
+
+
+def _interp_np(table: RegularTable, *coords):
+    """numpy float64 twin of :func:`hydrojax.tables.interp` (construction-time brute force)."""
+    values = np.asarray(table.values, dtype=np.float64)
+    coords = np.broadcast_arrays(*[np.asarray(c, dtype=np.float64) for c in coords])
+    idx, frac = [], []
+    for k, c in enumerate(coords):
+        n = values.shape[k]
+        s = np.clip((c - table.origin[k]) / table.step[k], 0.0, n - 1.0)
+        i = np.clip(np.floor(s), 0, n - 2).astype(np.int64)
+        idx.append(i)
+        frac.append(s - i)
+    out = np.zeros(coords[0].shape)
+    for corner in np.ndindex(*(2,) * len(coords)):
+        w = 1.0
+        for k, bit in enumerate(corner):
+            w = w * (frac[k] if bit else 1.0 - frac[k])
+        out = out + w * values[tuple(i + bit for i, bit in zip(idx, corner))]
+    return out
+
+
+def _speed_end(wot: RegularTable) -> float:
+    """Highest engine speed (rad/s): the end of the WOT curve (checked to lie inside the map)."""
+    return float(wot.axis(0)[-1])
+
+
+def _check_maps(fuel_map: RegularTable, wot: RegularTable, omega_idle: float):
+    ms, mt, ws = fuel_map.axis(0), fuel_map.axis(1), wot.axis(0)
+    tol = 1e-9 * ms[-1]
+    if ws[-1] > ms[-1] + tol or omega_idle < ms[0] - tol:
+        raise ValueError(f"engine maps: the WOT speed range up to {ws[-1] / RPM:.0f} rpm and idle "
+                         f"{omega_idle / RPM:.0f} rpm must lie inside the fuel map's {ms[0] / RPM:.0f}-"
+                         f"{ms[-1] / RPM:.0f} rpm")
+    if np.max(np.asarray(wot.values)) > mt[-1] + 1e-9:
+        raise ValueError(f"engine maps: WOT torque peak {np.max(np.asarray(wot.values)):.1f} N m exceeds the fuel "
+                         f"map's top torque {mt[-1]:.1f} N m")
+    if omega_idle >= ws[-1]:
+        raise ValueError(f"engine maps: idle {omega_idle / RPM:.0f} rpm is not below the WOT end {ws[-1] / RPM:.0f}")
+    w = np.linspace(max(omega_idle, ws[0]), ws[-1], 4001)
+    pw = w * _interp_np(wot, w)
+    k = int(np.argmax(pw))
+    rise, fall = np.diff(pw[:k + 1]), np.diff(pw[k:])
+    scale = 1e-9 * pw[k]
+    if (rise < -scale).any() or (fall > scale).any():
+        raise ValueError("engine maps: WOT power omega*T_wot(omega) must rise to one maximum and fall after it "
+                         "(the operating point relies on it)")
+
+
+def derive_line(fuel_map: RegularTable, wot: RegularTable, omega_idle: float, power_step: float = 1.0e3,
+                speed_step: float = 1.0 * RPM):
+    """Min-BSFC line as three 1-D tables over brake power (speed rad/s, torque N m, fuel kg/s).
+
+    Power nodes: 0 to the maximum WOT power, spaced <= ``power_step``. At each node, brute force over speeds from
+    idle to the WOT end every ``speed_step`` (fuel from the same bilinear map the simulation uses), keeping
+    ``T = P/omega <= WOT(omega)``.
+    """
+    omega_idle = float(omega_idle)
+    _check_maps(fuel_map, wot, omega_idle)
+    w_end = _speed_end(wot)
+    w = np.arange(omega_idle, w_end + 0.5 * speed_step, speed_step)
+    w = np.minimum(w, w_end)
+    t_wot = _interp_np(wot, w)
+    p_top = float(np.max(w * t_wot))
+    n = int(math.ceil(p_top / power_step - 1e-9)) + 1
+    powers = np.linspace(0.0, p_top, n)
+    line_w, line_t, line_f = np.empty(n), np.empty(n), np.empty(n)
+    for k, pk in enumerate(powers):
+        t = pk / w
+        ok = t <= t_wot * (1.0 + 1e-12)
+        if not ok.any():                      # only at the top node, by rounding: take the WOT power peak
+            ok = w * t_wot >= np.max(w * t_wot)
+        f = np.where(ok, _interp_np(fuel_map, w, np.minimum(t, t_wot)), np.inf)
+        i = int(np.argmin(f))
+        line_w[k], line_t[k], line_f[k] = w[i], min(t[i], t_wot[i]), f[i]
+    return (make_table([powers], line_w), make_table([powers], line_t), make_table([powers], line_f))
+
+
+def engine_params(fuel_map: RegularTable | str | os.PathLike | None = None,
+                  wot: RegularTable | str | os.PathLike | None = None, *, power_step: float = 1.0e3,
+                  **overrides) -> EngineParams:
+    """Engine parameters with the shipped map and WOT curve (or a user's: a table or a CSV path) and the derived
+    min-BSFC line. ``overrides`` set the scalar parameters (``j_eq=0.3``, ...)."""
+    fuel_map = load_map_csv(data_file(DEFAULT_MAP)) if fuel_map is None else fuel_map
+    wot = load_wot_csv(data_file(DEFAULT_WOT)) if wot is None else wot
+    if not isinstance(fuel_map, RegularTable):
+        overrides.setdefault("name", os.path.splitext(os.path.basename(os.fspath(fuel_map)))[0])
+        fuel_map = load_map_csv(fuel_map)
+    if not isinstance(wot, RegularTable):
+        wot = load_wot_csv(wot)
+    idle = overrides.get("omega_idle", EngineParams.__dataclass_fields__["omega_idle"].default)
+    ls, lt, lf = derive_line(fuel_map, wot, float(idle), power_step=power_step)
+    p = EngineParams(fuel_map=fuel_map, wot=wot, line_speed=ls, line_torque=lt, line_fuel=lf, **overrides)
+    defect = iso_power_defect(p)
+    if defect > 1e-3:
+        warnings.warn(f"engine map: fuel along iso-power curves is not unimodal in speed (defect {defect:.1e}); "
+                      f"operating_point may miss the least-fuel feasible point", stacklevel=2)
+    return p
+
+
+def rederive(p: EngineParams, power_step: float = 1.0e3) -> EngineParams:
+    """``p`` with the min-BSFC line recomputed from its map, WOT and idle speed (after changing any of them)."""
+    ls, lt, lf = derive_line(p.fuel_map, p.wot, float(p.omega_idle), power_step=power_step)
+    return p.replace(line_speed=ls, line_torque=lt, line_fuel=lf)
+
+
+def min_bsfc(p: EngineParams, n_speed: int = 2001, n_torque: int = 1601):
+    """Minimum BSFC over the map under WOT and above idle (numpy brute force on a fine grid).
+
+    Returns ``(bsfc kg/J, omega rad/s, torque N m)``; multiply kg/J by 3.6e9 for g/kWh.
+    """
+    w = np.linspace(float(p.omega_idle), _speed_end(p.wot), n_speed)
+    t = np.linspace(1.0, float(np.max(np.asarray(p.wot.values))), n_torque)
+    W, T = np.meshgrid(w, t, indexing="ij")
+    ok = T <= _interp_np(p.wot, W)
+    bsfc = np.where(ok, _interp_np(p.fuel_map, W, T) / (W * T), np.inf)
+    i = np.unravel_index(np.argmin(bsfc), bsfc.shape)
+    return float(bsfc[i]), float(W[i]), float(T[i])
+
+
+def iso_power_defect(p: EngineParams, powers=None, n_speed: int = 2001) -> float:
+    """Largest violation of unimodality of fuel rate along iso-power curves, relative to the minimum fuel there.
+
+    For each power (default: 2 % to 99 % of the line's top power), the fuel rate over the WOT-feasible speeds above
+    idle should fall to one minimum and rise after it; the result is the largest rise before, or fall after, the
+    minimum (0 for a perfectly unimodal map). :func:`operating_point` is exact when this is ~0.
+    """
+    p_top = float(p.line_speed.axis(0)[-1])
+    powers = np.linspace(0.02, 0.99, 50) * p_top if powers is None else np.asarray(powers, dtype=np.float64)
+    w = np.linspace(float(p.omega_idle), _speed_end(p.wot), n_speed)
+    t_wot = _interp_np(p.wot, w)
+    worst = 0.0
+    for pk in powers:
+        t = pk / w
+        ok = t <= t_wot
+        if ok.sum() < 3:
+            continue
+        f = _interp_np(p.fuel_map, w[ok], t[ok])
+        i = int(np.argmin(f))
+        bad = max(np.max(np.diff(f[:i + 1]), initial=0.0), -np.min(np.diff(f[i:]), initial=0.0))
+        worst = max(worst, bad / f[i])
+    return worst
+
+
+def init_state(p: EngineParams, on=0.0, omega=None, dtype=jnp.float32) -> EngineState:
+    """Engine at rest and off (default), or on at idle (``on=1``); timers saturated so it may switch at once."""
+    on = jnp.asarray(on, dtype)
+    omega = on * p.omega_idle if omega is None else omega
+    t_sat = jnp.maximum(p.min_on_time, p.min_off_time)
+    omega = jnp.asarray(omega, dtype)
+    return EngineState(omega=omega, omega_ref=omega, pi_integ=jnp.zeros((), dtype),
+                       on=on, t_switch=jnp.asarray(t_sat, dtype))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Hot path (pure, traced, one design; vmap from outside)
+# ----------------------------------------------------------------------------------------------------------------
+
+def wot_torque(p: EngineParams, omega):
+    """WOT torque (N m) at engine speed omega (rad/s), clamped to the curve's end values outside it."""
+    return interp(p.wot, omega)
+
+
+def pump_limits(p: EngineParams, displacement, dp, omega_pump_rated):
+    """``(t_pump_max, omega_max)`` at the crank for the operating point, from the engine pump's displacement
+    (m^3/rev), the pressure difference across it (Pa) and its rated speed (rad/s)."""
+    d = displacement * (1.0 / (2.0 * math.pi))
+    t_pump_max = p.pump_torque_fraction * p.pump_drive_ratio * d * jnp.maximum(dp, 0.0)
+    return t_pump_max, omega_pump_rated / p.pump_drive_ratio
+
+
+def _speed_cap(p: EngineParams, omega_max):
+    return jnp.minimum(omega_max, float(p.wot.axis(0)[-1]))      # Python float: weakly typed, keeps float32
+
+
+def max_power(p: EngineParams, t_pump_max, omega_max):
+    """Maximum feasible brake power (W): max over ``idle <= omega <= min(omega_max, WOT end)`` of
+    ``omega*min(WOT(omega), t_pump_max)``.
+
+    Exact for the piecewise-linear WOT: on each segment the maximum of ``omega*min(T0 + s*(omega - omega0), t_p)``
+    lies at an end, at the crossing ``WOT = t_p``, or at the vertex of ``omega*WOT(omega)`` (concave segments), all
+    clipped to the segment's allowed part. If the speed cap is below idle, the cap itself is the only speed.
+    """
+    values = p.wot.values
+    step = p.wot.step[0]
+    w0 = p.wot.origin[0] + step * jnp.arange(values.shape[0] - 1, dtype=values.dtype)   # keeps the table's dtype
+    t0, t1 = values[:-1], values[1:]
+    s = (t1 - t0) / step
+    tp = jnp.maximum(t_pump_max, 0.0)
+    cap = _speed_cap(p, omega_max)
+    lo_all = jnp.minimum(p.omega_idle, cap)
+    lo = jnp.maximum(w0, lo_all)
+    hi = jnp.minimum(w0 + step, cap)
+    valid = lo <= hi
+    hi = jnp.maximum(hi, lo)
+    flat = jnp.abs(s) <= _TINY_SLOPE
+    s_safe = jnp.where(flat, 1.0, s)
+    w_cross = jnp.where(flat, lo, w0 + (tp - t0) / s_safe)
+    concave = s < -_TINY_SLOPE
+    w_vert = jnp.where(concave, (s * w0 - t0) / (2.0 * jnp.where(concave, s, -1.0)), lo)
+    cands = jnp.stack([lo, hi, jnp.clip(w_cross, lo, hi), jnp.clip(w_vert, lo, hi)])     # (4, n - 1)
+    g = cands * jnp.minimum(t0 + s * (cands - w0), tp)
+    g = jnp.where(valid, g, 0.0)
+    g_cap = cap * jnp.minimum(wot_torque(p, cap), tp)        # covers cap < idle (then no segment is valid)
+    return jnp.maximum(jnp.max(g), jnp.where(cap <= p.omega_idle, g_cap, 0.0))
+
+
+def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max):
+    """``(omega_des rad/s, torque_des N m, power W, fuel_rate kg/s)`` for a commanded brake power (W).
+
+    The min-BSFC point where feasible; else the least-fuel feasible point (line speed clipped to
+    ``[P/t_pump_max, min(omega_max, WOT end)]``, exact for iso-power-unimodal fuel and unimodal WOT power); where the
+    power is infeasible, the maximum feasible power. The torque is finally capped by ``t_pump_max`` and WOT, so the
+    point is feasible even where the line's interpolation in power grazes WOT (then ``power`` is a hair below).
+    """
+    tp = jnp.maximum(t_pump_max, 0.0)
+    cap = _speed_cap(p, omega_max)
+    power = jnp.clip(power_cmd, 0.0, max_power(p, tp, omega_max))
+    omega_line = interp(p.line_speed, power)
+    omega_lo = jnp.maximum(power / jnp.maximum(tp, _TINY_TORQUE), p.omega_idle)   # idle: the line already is
+    omega = jnp.minimum(jnp.maximum(omega_line, omega_lo), cap)                    # (kept if idle is swept)
+    omega = jnp.maximum(omega, 1e-3)           # only a degenerate cap (<= 0) gets here
+    torque = jnp.minimum(jnp.minimum(power / omega, tp), wot_torque(p, omega))
+    return omega, torque, omega * torque, interp(p.fuel_map, omega, torque)
+
+
+def fuel_rate(p: EngineParams, omega, torque, on=1.0):
+    """Fuel rate (kg/s) from the map at speed (rad/s) and brake torque (N m, floored at 0); zero when off."""
+    return on * interp(p.fuel_map, omega, jnp.maximum(torque, 0.0))
+
+
+def shaft_torque(p: EngineParams, on, omega, torque_cmd):
+    """``(torque_brake, torque_shaft)`` in N m.
+
+    ``torque_brake``: the commanded torque within [0, WOT(omega)] when on, 0 when off (feed it to :func:`fuel_rate`).
+    ``torque_shaft``: what drives the pump: brake torque minus the accessory torque
+    ``accessory_power/max(omega, idle/2)`` when on; ``-drag_off`` when off (the engine spins down;
+    :func:`speed_step` stops it at 0).
+    """
+    t_on = jnp.clip(torque_cmd, 0.0, wot_torque(p, omega))
+    t_acc = p.accessory_power / jnp.maximum(omega, 0.5 * p.omega_idle)
+    return on * t_on, on * (t_on - t_acc) - (1.0 - on) * p.drag_off
+
+
+def speed_control(p: EngineParams, state: EngineState, omega_des, torque_shaft, torque_per_x, dt, torque_loss=0.0):
+    """Pump displacement fraction ``x_pump`` in [0, 1] holding ``omega_des``; returns ``(x_pump, new_state)`` with
+    the controller fields (``omega_ref``, ``pi_integ``) advanced and ``omega`` untouched.
+
+    Two degrees of freedom. The reference ``omega_ref`` follows ``omega_des`` through a first-order filter
+    (``tau_ref``, implicit step); the PI acts on the pump load torque at the crank,
+    ``u = torque_shaft - J*d(omega_ref)/dt + kp*e + integ`` with ``e = omega - omega_ref`` (feed-forward: the load
+    that balances the engine while the shaft follows the reference), and
+    ``x_pump = clip((u - torque_loss)/torque_per_x, 0, 1)``, ``torque_per_x = ratio*d*dp`` the ideal load per unit x,
+    ``torque_loss`` the pump's loss torque at the crank (0 if unknown: the integral absorbs it). With the ideal pump the
+    error obeys ``J s^2 + kp s + ki``, so a step in ``omega_des`` that the pump can follow gives no PI action and no
+    overshoot. Anti-windup by back-calculation, ``integ += dt*ki*e + (u_sat - u)*dt/(aw_time + dt)`` (continuous, no
+    switching; the implicit weight is stable for any dt). Off: ``x_pump = 0``, integral reset, reference = speed.
+    """
+    omega_ref = state.omega_ref + (omega_des - state.omega_ref) * (dt / (p.tau_ref + dt))
+    accel_ref = (omega_des - state.omega_ref) / (p.tau_ref + dt)
+    e = state.omega - omega_ref
+    u = torque_shaft - p.j_eq * accel_ref + p.kp * e + state.pi_integ
+    x = jnp.clip((u - torque_loss) / jnp.maximum(torque_per_x, _TINY_TORQUE), 0.0, 1.0)
+    u_sat = x * torque_per_x + torque_loss
+    integ = state.pi_integ + dt * p.ki * e + (u_sat - u) * (dt / (p.aw_time + dt))
+    on = state.on
+    new = state.replace(omega_ref=on * omega_ref + (1.0 - on) * state.omega, pi_integ=on * integ)
+    return on * x, new
+
+
+def speed_step(p: EngineParams, omega, torque_shaft, torque_pump, dt, damping=0.0):
+    """Next engine speed (rad/s) from ``J_eq*d(omega)/dt = torque_shaft - torque_pump`` (eq. 1), never below 0.
+
+    ``damping`` (N m s/rad, >= 0) is d(torque_pump - torque_shaft)/d(omega) if the caller has it: the step is then
+    linearly implicit in it (``omega + dt*f/(J + dt*damping)``); with 0 it is explicit Euler, exact for torques
+    constant over the step.
+    """
+    return jnp.maximum(omega + dt * (torque_shaft - torque_pump) / (p.j_eq + dt * damping), 0.0)
+
+
+def on_off_step(p: EngineParams, state: EngineState, request_on, dt):
+    """Advance the on/off latch by one step: ``(new_state, started, stopped)`` (events as 0.0/1.0).
+
+    The latch follows ``request_on`` (> 0.5 means on) once the engine has been in its current mode at least
+    ``min_on_time`` (on) or ``min_off_time`` (off). A start sets the speed to at least idle (instant spin-up, paid by
+    :func:`start_cost`); a switch resets the PI (integral 0, reference = speed). The timer restarts at dt on a switch
+    and saturates at ``max(min_on_time, min_off_time)`` (it is only compared with those).
+    """
+    on = state.on
+    want = (jnp.asarray(request_on) > 0.5).astype(on.dtype)
+    t_min = on * p.min_on_time + (1.0 - on) * p.min_off_time
+    may = state.t_switch >= t_min - 0.5 * dt
+    new_on = jnp.where(may, want, on)
+    started = new_on * (1.0 - on)
+    stopped = on * (1.0 - new_on)
+    switched = started + stopped
+    t_sat = jnp.maximum(p.min_on_time, p.min_off_time)
+    t_next = jnp.where(switched > 0.5, dt, jnp.minimum(state.t_switch + dt, t_sat))
+    omega = jnp.where(started > 0.5, jnp.maximum(state.omega, p.omega_idle), state.omega).astype(state.omega.dtype)
+    omega_ref = jnp.where(switched > 0.5, omega, state.omega_ref).astype(state.omega_ref.dtype)
+    integ = jnp.where(switched > 0.5, 0.0, state.pi_integ).astype(state.pi_integ.dtype)
+    new = EngineState(omega=omega, omega_ref=omega_ref, pi_integ=integ, on=new_on,
+                      t_switch=t_next.astype(state.t_switch.dtype))
+    return new, started, stopped
+
+
+def start_cost(p: EngineParams, started, omega_before):
+    """``(fuel kg, accumulator energy J, lost energy J)`` of the starts flagged by ``started`` (0/1).
+
+    The accumulator energy is the spin-up kinetic energy ``J/2*(idle^2 - omega_before^2)`` (stored in the shaft,
+    which the audit counts) plus ``start_loss`` (counted as a loss), so the energy books balance for any J and idle.
+    """
+    ke = 0.5 * p.j_eq * jnp.maximum(p.omega_idle ** 2 - omega_before ** 2, 0.0)
+    return started * p.start_fuel, started * (ke + p.start_loss), started * p.start_loss
