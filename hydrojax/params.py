@@ -42,7 +42,8 @@ def pytree_dataclass(cls):
     data = [f.name for f in fields if f.metadata.get("kind") != "static"]
     meta = [f.name for f in fields if f.metadata.get("kind") == "static"]
     jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
-    cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
+    if "replace" not in cls.__dict__:
+        cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
     return cls
 
 

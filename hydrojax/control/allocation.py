@@ -1,0 +1,56 @@
+"""Torque allocation among wheel pump/motors and the hydraulic-first braking blend (SPEC §4).
+
+Wheels are handled as *groups* with a multiplicity: the full 7-DOF model has four groups (LF, RF, LR, RR) of one
+wheel each; the straight-line reduction has two groups (front axle, rear axle) of two identical wheels each. Torques
+here are per wheel (N m at the wheel), totals are per truck.
+"""
+import jax.numpy as jnp
+
+from ..params import param, pytree_dataclass
+
+__all__ = ["AllocationParams", "drive_weights", "split_drive", "blend_braking"]
+
+
+@pytree_dataclass
+class AllocationParams:
+    drive_split_front: float = param(0.55, "-", 0.0, 1.0, "front share of the drive torque (paper 55/45)")
+    brake_split_front: float = param(0.60, "-", 0.0, 1.0, "front share of the friction-brake torque (estimate)")
+    regen_v_min: float = param(1.0, "m/s", 0.0, 5.0, "speed below which pumping is faded out and brakes take over")
+    regen_soc_max: float = param(0.98, "-", 0.5, 1.0, "accumulator SOC above which regeneration is faded out")
+
+
+def drive_weights(split_front, is_front, driven, multiplicity):
+    """Per-wheel share of the total drive torque: axle split among driven wheels; an axle with no driven wheel
+    passes its share to the other axle. Sum over wheels (times multiplicity) is 1."""
+    n_front = jnp.sum(driven * is_front * multiplicity)
+    n_rear = jnp.sum(driven * (1.0 - is_front) * multiplicity)
+    share_f = jnp.where(n_rear > 0.0, jnp.where(n_front > 0.0, split_front, 0.0), 1.0)
+    per_f = share_f / jnp.maximum(n_front, 1.0)
+    per_r = (1.0 - share_f) / jnp.maximum(n_rear, 1.0)
+    return driven * jnp.where(is_front > 0.5, per_f, per_r)
+
+
+def split_drive(total_torque, weights):
+    """Per-wheel torque demand from the truck's total wheel torque demand."""
+    return total_torque * weights
+
+
+def blend_braking(p: AllocationParams, total_brake_torque, regen_capacity, is_front, multiplicity, availability):
+    """Hydraulic-first braking.
+
+    ``total_brake_torque`` <= 0 is the truck's total braking wheel torque demand; ``regen_capacity`` >= 0 the
+    per-wheel torque each P/M can absorb now (0 where no P/M); ``availability`` in [0, 1] fades regeneration out at
+    low speed and near a full accumulator. Returns per-wheel ``(regen_torque <= 0, friction_torque >= 0)``:
+    regeneration shared in proportion to capacity, the rest on the friction brakes by the brake split.
+    """
+    demand = -jnp.minimum(total_brake_torque, 0.0)
+    cap = regen_capacity * availability
+    cap_total = jnp.sum(cap * multiplicity)
+    regen_total = jnp.minimum(demand, cap_total)
+    regen = -regen_total * cap / jnp.maximum(cap_total, 1e-9)
+    rest = demand - regen_total
+    n_front = jnp.sum(is_front * multiplicity)
+    n_rear = jnp.sum((1.0 - is_front) * multiplicity)
+    per_wheel = jnp.where(is_front > 0.5, p.brake_split_front / jnp.maximum(n_front, 1.0),
+                          (1.0 - p.brake_split_front) / jnp.maximum(n_rear, 1.0))
+    return regen, rest * per_wheel
