@@ -97,7 +97,8 @@ class PreparedVehicle:
     """Parameters plus the per-design constants the step needs (built once per design by :func:`prepare`)."""
     params: VehicleParams
     chassis: ch.ChassisDerived
-    inertia: jnp.ndarray = state("wheel spin inertia incl. the reflected P/M rotor", "kg m^2")
+    inertia: jnp.ndarray = state("wheel spin inertia incl. the reflected P/M rotor (scalar, or one per wheel entry "
+                                 "where some wheels carry no P/M)", "kg m^2")
 
 
 @pytree_dataclass
@@ -231,12 +232,12 @@ def kinetic_energy(p, s: VehicleState):
     pv = _prepared(p)
     m = pv.params.chassis.mass
     return (0.5 * m * (s.vx * s.vx + s.vy * s.vy) + 0.5 * pv.chassis.izz * s.r * s.r
-            + 0.5 * pv.inertia * jnp.sum(s.omega * s.omega))
+            + 0.5 * jnp.sum(pv.inertia * s.omega * s.omega))
 
 
 def kinetic_energy_straight(p, s: StraightState):
     pv = _prepared(p)
-    return 0.5 * pv.params.chassis.mass * s.vx * s.vx + pv.inertia * jnp.sum(s.omega * s.omega)
+    return 0.5 * pv.params.chassis.mass * s.vx * s.vx + jnp.sum(pv.inertia * s.omega * s.omega)
 
 
 def pm_speed(p, omega):

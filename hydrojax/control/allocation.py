@@ -17,6 +17,9 @@ class AllocationParams:
     brake_split_front: float = param(0.60, "-", 0.0, 1.0, "front share of the friction-brake torque (estimate)")
     regen_v_min: float = param(1.0, "m/s", 0.0, 5.0, "speed below which pumping is faded out and brakes take over")
     regen_soc_max: float = param(0.98, "-", 0.5, 1.0, "accumulator SOC above which regeneration is faded out")
+    drive_soc_fade: float = param(0.05, "-", 0.005, 0.3,
+                                  "propulsion torque fades to zero as SOC falls from this value to 0, so the "
+                                  "accumulator never runs dry (the engine pump then sets the drive power: CVT mode)")
 
 
 def drive_weights(split_front, is_front, driven, multiplicity):

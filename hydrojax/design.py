@@ -1,0 +1,241 @@
+"""The ``Design`` pytree: every component's and controller's parameters for one truck, the paper's defaults, dotted-path
+access, derived defaults resolved in one place, the parameter table and the cross-parameter rules (SPEC §6, §9).
+
+A design is a pytree of floats: sizes, thresholds, gains, vehicle data and the drive layout (two 0/1 leaves, so 4WD
+and FWD designs share one compiled program). Static settings (grids, names, model choices) are not leaves.
+
+Derived defaults (yaw inertia, tyre nominal load, reservoir volume, P/M rated speeds) are ``None`` until
+:func:`resolve` computes them from their parents, so a design whose mass or accumulator is changed by
+``replace`` and then resolved gets derived values that follow. A value set explicitly is kept.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import vehicle as veh
+from .components import engine as eng
+from .components import gas_accumulator as gas
+from .components import line as ln
+from .components import pump_motor as pm
+from .components import tire as ty
+from .control.allocation import AllocationParams
+from .control.driver import DriverParams
+from .control.power_management import PowerManagementParams
+from .params import get_path, is_pytree_dataclass, param, param_rows, pytree_dataclass, replace_paths
+from .units import CC, MPA
+
+__all__ = ["Design", "LayoutParams", "HydraulicsParams", "LAYOUTS", "LOSS_SETS", "paper_design", "resolve",
+           "parameters", "check_rules", "stack_designs", "unstack_designs", "batch_size"]
+
+LAYOUTS = ("4WD", "FWD", "FWD-110")
+LOSS_SETS = tuple(sorted(pm.LOSS_SETS))
+
+
+@pytree_dataclass
+class LayoutParams:
+    """Which axles carry wheel pump/motors (1.0) or roll free (0.0)."""
+    front_driven: float = param(1.0, "-", 0.0, 1.0, "1 if the front wheels have pump/motors, 0 if they roll free")
+    rear_driven: float = param(1.0, "-", 0.0, 1.0, "1 if the rear wheels have pump/motors, 0 if they roll free")
+
+
+@pytree_dataclass
+class HydraulicsParams:
+    """System-level hydraulic settings (the oil inventory and the reservoir sizing rule)."""
+    reservoir_p_limit: float = param(2.0 * MPA, "Pa", 0.5 * MPA, 10.0 * MPA,
+                                     "highest reservoir pressure the derived reservoir volume allows (all the "
+                                     "swing in the reservoir, isothermal)")
+    oil_margin: float = param(0.10, "-", 0.0, 1.0,
+                              "oil kept in the reservoir when the HP accumulator is at SOC 1, as a fraction of the "
+                              "HP swing (against cavitation and a gas colder than the wall)")
+
+
+def _default_wheel_pm():
+    return pm.pump_motor_params("pourmovahed_uw")
+
+
+def _default_pump():
+    return pm.pump_motor_params("pourmovahed_uw", displacement=125.0 * CC)
+
+
+def _factory(fn):
+    return dataclasses.field(default_factory=fn)
+
+
+@pytree_dataclass
+class Design:
+    """One truck: vehicle, engine, engine pump, wheel pump/motors, accumulator, reservoir, lines and controllers.
+
+    ``design.get("accumulator.volume")`` and ``design.replace(**{"accumulator.volume": 0.1})`` work by dotted path.
+    """
+    vehicle: veh.VehicleParams = _factory(veh.VehicleParams)
+    engine: eng.EngineParams = _factory(eng.engine_params)
+    pump: pm.PumpMotorParams = _factory(_default_pump)
+    wheel_pm: pm.PumpMotorParams = _factory(_default_wheel_pm)
+    accumulator: gas.GasParams = _factory(gas.GasParams)
+    reservoir: gas.GasParams = _factory(lambda: gas.reservoir_params(volume=None))
+    wheel_line: ln.LineParams = _factory(ln.LineParams)
+    pump_line: ln.LineParams = _factory(ln.pump_line_params)
+    hydraulics: HydraulicsParams = _factory(HydraulicsParams)
+    layout: LayoutParams = _factory(LayoutParams)
+    driver: DriverParams = _factory(DriverParams)
+    power: PowerManagementParams = _factory(PowerManagementParams)
+    allocation: AllocationParams = _factory(AllocationParams)
+
+    def get(self, path: str):
+        """The value at a dotted path; a derived default is reported resolved."""
+        value = get_path(self, path)
+        return get_path(resolve(self), path) if value is None else value
+
+    def replace(self, **updates) -> "Design":
+        """A copy with each dotted path (or top-level field) replaced."""
+        return replace_paths(self, **updates)
+
+
+def paper_design(layout: str = "4WD", loss_set: str = "pourmovahed_uw") -> Design:
+    """The paper's truck (SPEC §6), resolved. ``layout``: 4WD (four 55 cc P/Ms), FWD (two front 55 cc P/Ms, the
+    paper's 2-motor truck) or FWD-110 (two front 110 cc P/Ms: the same total displacement). ``loss_set``: the P/M loss
+    coefficients, ``pourmovahed_uw`` (default) or ``manufacturer``, used by both the wheel P/Ms and the engine pump."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    coeffs = pm.loss_set(loss_set)   # raises naming the valid sets
+    d = Design()
+    d = d.replace(pump=d.pump.replace(**coeffs), wheel_pm=d.wheel_pm.replace(**coeffs))
+    if layout != "4WD":
+        d = d.replace(**{"layout.rear_driven": 0.0})
+    if layout == "FWD-110":
+        d = d.replace(**{"wheel_pm.displacement": 110.0 * CC})
+    return resolve(d)
+
+
+# ------------------------------------------------------------------------------------------------ derived defaults
+
+def hp_oil_swing(design: Design):
+    """Oil volume the HP accumulator takes between pre-charge and SOC 1 (isothermal at max pressure), m^3."""
+    return gas.prepare(design.accumulator).oil_max
+
+
+def derived_reservoir_volume(design: Design):
+    """Reservoir shell volume holding the whole HP swing plus the margin at ``reservoir_p_limit`` (isothermal
+    ideal-gas sizing at 0.7 -> 2 MPa is within 1 % of BB there): V = (1 + margin)*swing*p_lim/(p_lim - p0)."""
+    h, r = design.hydraulics, design.reservoir
+    swing = hp_oil_swing(design)
+    return (1.0 + h.oil_margin) * swing * h.reservoir_p_limit / (h.reservoir_p_limit - r.p_precharge)
+
+
+def resolve(design: Design) -> Design:
+    """Fill every derived default that is unset (``None``) from its parents; values set explicitly are kept."""
+    d = design.replace(vehicle=veh.resolve(design.vehicle))
+    for name in ("pump", "wheel_pm"):
+        m = getattr(d, name)
+        if m.speed_rated is None:
+            d = d.replace(**{name: m.replace(speed_rated=pm.rated_speed(m))})
+    if d.reservoir.volume is None:
+        d = d.replace(**{"reservoir.volume": derived_reservoir_volume(d)})
+    return d
+
+
+# ------------------------------------------------------------------------------------------------ the table
+
+def parameters():
+    """The table of every sweepable leaf of a design (a pandas DataFrame): path, unit, default (the paper design's
+    value, derived ones resolved), min, max, description, derived_from."""
+    import pandas as pd
+    raw = param_rows(Design())
+    resolved = resolve(Design())
+    rows = []
+    for r in raw:
+        r = dict(r)
+        if r["default"] is None:
+            r["default"] = float(np.asarray(get_path(resolved, r["path"])))
+        r["default"] = float(np.asarray(r["default"]))
+        rows.append(r)
+    return pd.DataFrame(rows, columns=["path", "unit", "default", "min", "max", "description", "derived_from"])
+
+
+# ------------------------------------------------------------------------------------------------ rules
+
+def batch_size(designs) -> int:
+    """Number of designs in a stacked batch (0-d leaves: a single design, 1)."""
+    leaf = np.asarray(designs.vehicle.chassis.mass)
+    return 1 if leaf.ndim == 0 else int(leaf.shape[0])
+
+
+def stack_designs(designs) -> Design:
+    """Stack resolved designs into one batched ``Design`` (leading axis = design). Each is resolved first, so derived
+    defaults follow their own parents; static settings must agree."""
+    designs = [resolve(d) for d in designs]
+    structs = {jax.tree_util.tree_structure(d) for d in designs}
+    if len(structs) != 1:
+        raise ValueError("designs differ in static settings (loss model, tables' grids, ...) and cannot share a batch")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *designs)
+
+
+def unstack_designs(batch: Design) -> list[Design]:
+    n = batch_size(batch)
+    return [jax.tree_util.tree_map(lambda x: x[i], batch) for i in range(n)]
+
+
+def _rows_of(design: Design):
+    return {r["path"]: r for r in param_rows(design)}
+
+
+def check_rules(designs, top_speed_mps: float | None = None) -> list[list[str]]:
+    """Per design, the messages of every rule it breaks (an empty list when valid).
+
+    Rules: each parameter within its physical range (the table's min/max); SPEC §9's cross-parameter rules:
+    pre-charge < max pressure <= P/M rating; SOC_high - dead band > 0; K_phi > m*g*(h_cg - h_ra); displacements,
+    gear, volumes > 0; wheel P/M speed at the top speed <= its rated speed; the reservoir holds the HP swing. At least
+    one axle driven. ``top_speed_mps`` defaults to the fastest shipped cycle (HWFET, 26.8 m/s).
+    ``designs``: one design, a list, or a stacked batch.
+    """
+    if isinstance(designs, Design):
+        designs = unstack_designs(designs) if batch_size(designs) > 1 or np.ndim(designs.vehicle.chassis.mass) else [designs]
+    if top_speed_mps is None:
+        from .cycles import SHIPPED_CYCLES, load_cycle
+        top_speed_mps = max(float(load_cycle(n)[2].max()) for n in set(SHIPPED_CYCLES) - {"fuds"})
+    return [_check_one(resolve(d), top_speed_mps) for d in designs]
+
+
+def _f(x):
+    return float(np.asarray(x))
+
+
+def _check_one(d: Design, top_speed: float) -> list[str]:
+    msgs = []
+    for path, r in _rows_of(d).items():
+        v = _f(r["default"])
+        if not math.isfinite(v):
+            msgs.append(f"{path} = {v}: must be a finite number")
+        elif not r["min"] <= v <= r["max"]:
+            msgs.append(f"{path} = {v:g} {r['unit']}: outside the physical range [{r['min']:g}, {r['max']:g}]")
+    a = d.accumulator
+    rating = min(_f(d.wheel_pm.p_max), _f(d.pump.p_max))
+    if not _f(a.p_precharge) < _f(a.p_max):
+        msgs.append(f"accumulator.p_precharge = {_f(a.p_precharge):g} Pa must be < accumulator.p_max = "
+                    f"{_f(a.p_max):g} Pa")
+    if _f(a.p_max) > rating:
+        msgs.append(f"accumulator.p_max = {_f(a.p_max):g} Pa exceeds the pump/motor rating {rating:g} Pa")
+    if not _f(d.power.soc_high) - _f(d.power.dead_band) > 0.0:
+        msgs.append(f"power.soc_high - power.dead_band = {_f(d.power.soc_high) - _f(d.power.dead_band):g} must be > 0")
+    msgs += veh.check(d.vehicle)
+    for path in ("pump.displacement", "wheel_pm.displacement", "accumulator.volume", "reservoir.volume",
+                 "vehicle.wheel.gear_ratio"):
+        if not _f(get_path(d, path)) > 0.0:
+            msgs.append(f"{path} = {_f(get_path(d, path)):g} must be > 0")
+    if _f(d.layout.front_driven) + _f(d.layout.rear_driven) <= 0.0:
+        msgs.append("layout.front_driven + layout.rear_driven = 0: no axle is driven")
+    speed_pm = top_speed / _f(d.vehicle.tire.radius) * _f(d.vehicle.wheel.gear_ratio)
+    if speed_pm > _f(d.wheel_pm.speed_rated):
+        msgs.append(f"wheel P/M speed at the top cycle speed {top_speed:.1f} m/s is {speed_pm * 60 / (2 * math.pi):.0f} "
+                    f"rpm > wheel_pm.speed_rated = {_f(d.wheel_pm.speed_rated) * 60 / (2 * math.pi):.0f} rpm "
+                    f"(lower vehicle.wheel.gear_ratio or wheel_pm.displacement)")
+    need = _f(derived_reservoir_volume(d))
+    if _f(d.reservoir.volume) < need * (1.0 - 1e-6):
+        msgs.append(f"reservoir.volume = {_f(d.reservoir.volume):g} m^3 is too small for the HP oil swing: needs >= "
+                    f"{need:g} m^3 at hydraulics.reservoir_p_limit = {_f(d.hydraulics.reservoir_p_limit):g} Pa")
+    return msgs

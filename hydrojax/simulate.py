@@ -1,0 +1,291 @@
+"""``simulate(scenario, designs)``: the scan, logging, batching and the metrics (SPEC §5, §8).
+
+One ``lax.scan`` per scenario, nested: the outer scan runs blocks (1 s, or ``log_every``), the inner one the fixed
+steps of a block, so energy and fuel are summed in short partial sums (float32 stays accurate over a cycle) and the
+speed is sampled every second for the EPA trace check. Time is ``k*dt`` from an integer step counter.
+
+Designs are ``vmap``-ped; the program is compiled once per scenario shape, batch size, dt, logging and dtype
+(``jax.jit`` caches it): changing a value never recompiles (``TRACE_COUNT`` counts traces, for tests).
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import metrics as mx
+from . import truck as tr
+from .design import Design, batch_size, resolve, stack_designs
+from .params import pytree_dataclass, state
+from .scenarios import Scenario
+from .units import MPH
+from .vehicle import DEFAULT_DT
+
+__all__ = ["simulate", "DEFAULT_DT", "FLAGS", "METRICS", "TRACE_COUNT", "decode_flags"]
+
+TRACE_COUNT = {"n": 0}
+
+FLAGS = {"nan_inf": 1, "out_of_bounds": 2, "not_followed": 4, "target_not_reached": 8}
+
+AUDIT_LOSSES = ("engine_loss", "accessories", "start_loss", "pump_loss", "pm_loss", "line_loss", "relief_loss",
+                "gear_loss", "brake", "tyre_slip", "rolling", "aero", "grade", "heat_wall")
+
+METRICS = {
+    "mpg_raw": "MPG on the cycle, charge-sustaining corrected (fuel for the stored-energy change at the run's own "
+               "engine-to-accumulator efficiency)",
+    "mpg_raw_uncorrected": "MPG on the cycle from the fuel burnt",
+    "mpg_label": "EPA label-adjusted MPG (2008 city or highway formula on mpg_raw; NaN for unlabelled cycles)",
+    "fuel_kg": "fuel burnt, kg", "fuel_kg_corrected": "charge-sustaining corrected fuel, kg",
+    "distance_m": "distance travelled, m",
+    "soc_start": "HP SOC at the start", "soc_end": "HP SOC at the end", "soc_change": "soc_end - soc_start",
+    "p_acc_start_pa": "HP pressure at the start, Pa", "p_acc_end_pa": "HP pressure at the end, Pa",
+    "p_acc_max_pa": "highest HP pressure, Pa", "stored_energy_change_kj": "gas internal energy change, both vessels",
+    "trace_s_outside": "seconds outside +-2 mph of the trace within +-1 s", "trace_max_err_mph": "worst excursion",
+    "trace_ok": "at most 1 % of the trace's seconds outside the band (EPA tolerance)",
+    "t_0_30_s": "0-30 mph time, s (inf: not reached; NaN: not an acceleration run)",
+    "t_0_60_s": "0-60 mph time, s (inf: not reached; NaN: not an acceleration run)",
+    "engine_starts": "engine starts", "engine_on_s": "engine on-time, s",
+    "regen_kj": "hydraulic energy into the HP node from pumping wheel P/Ms, kJ",
+    "brake_kj": "friction-brake energy, kJ", "fuel_energy_kj": "fuel energy (LHV), kJ",
+    "audit_residual_pct": "energy audit residual, % of fuel energy (or of the throughput without fuel)",
+    "audit_mismatch_pct": "of which the explicit machine-speed timing, %",
+    "flags": "bitmask: 1 nan_inf, 2 out_of_bounds, 4 not_followed, 8 target_not_reached",
+}
+
+
+def decode_flags(flags: int) -> list[str]:
+    return [name for name, bit in FLAGS.items() if int(flags) & bit]
+
+
+@pytree_dataclass
+class _Monitor:
+    t_cross: jnp.ndarray = state("first crossing times of the targets", "s")
+    p_acc_max: jnp.ndarray = state("highest HP pressure", "Pa")
+    soc_volume_min: jnp.ndarray = state("lowest HP oil fraction (< 0: accumulator ran dry)", "-")
+    p_res_min: jnp.ndarray = state("lowest reservoir pressure", "Pa")
+    t_gas_min: jnp.ndarray = state("lowest HP gas temperature", "K")
+    t_gas_max: jnp.ndarray = state("highest HP gas temperature", "K")
+    v_min: jnp.ndarray = state("lowest speed", "m/s")
+
+
+def _zeros_like_struct(struct):
+    return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), struct)
+
+
+def _interp_trace(trace, t, trace_dt):
+    n = trace.shape[0]
+    s = jnp.clip(t / trace_dt, 0.0, n - 1.0)
+    i = jnp.clip(jnp.floor(s), 0, n - 2).astype(jnp.int32)
+    f = s - i
+    return trace[i] * (1.0 - f) + trace[i + 1] * f
+
+
+def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, block_steps, n_blocks, dtype):
+    groups = scen.groups
+    pp = tr.prepare(design, groups)
+    soc0 = jnp.where(jnp.isnan(soc0), design.power.soc_high, soc0).astype(dtype)
+    s0 = tr.initial_state(pp, groups, soc0, v0, dtype)
+    e0 = tr.stored_energy(pp, s0, groups)
+    obs0 = tr.gas.observe(design.accumulator, pp.acc, s0.acc)
+    targets = jnp.asarray(scen.targets_mps if scen.targets_mps else (0.0,), dtype)
+    preview = design.driver.preview_s
+    use_pedal = jnp.asarray(scen.use_pedal, dtype)
+    zero = jnp.zeros((), dtype)
+
+    def inputs(k):
+        t_end = (k + 1).astype(dtype) * dt
+        return tr.TruckInputs(v_ref=_interp_trace(trace, t_end, scen.trace_dt),
+                              v_ref_ahead=_interp_trace(trace, t_end + preview, scen.trace_dt),
+                              pedal=pedal, use_pedal=use_pedal, steer=zero)
+
+    en_struct, log_struct = jax.eval_shape(lambda s: tr.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
+
+    def inner(carry, _):
+        s, k, sums, mon, _log = carry
+        v_before = s.vehicle.vx
+        s, en, log = tr.step(pp, s, inputs(k), dt, groups)
+        sums = jax.tree_util.tree_map(jnp.add, sums, en)
+        t0 = k.astype(dtype) * dt
+        v1 = s.vehicle.vx
+        frac = jnp.clip((targets - v_before) / jnp.where(v1 > v_before, v1 - v_before, 1.0), 0.0, 1.0)
+        crossed = (v_before < targets) & (v1 >= targets) & jnp.isinf(mon.t_cross)
+        mon = _Monitor(t_cross=jnp.where(crossed, t0 + frac * dt, mon.t_cross),
+                       p_acc_max=jnp.maximum(mon.p_acc_max, log.p_acc),
+                       soc_volume_min=jnp.minimum(mon.soc_volume_min, s.acc.oil_volume / pp.acc.oil_max),
+                       p_res_min=jnp.minimum(mon.p_res_min, log.p_res),
+                       t_gas_min=jnp.minimum(mon.t_gas_min, log.t_gas), t_gas_max=jnp.maximum(mon.t_gas_max, log.t_gas),
+                       v_min=jnp.minimum(mon.v_min, v1))
+        return (s, k + 1, sums, mon, log), None
+
+    def outer(carry, _):
+        s, k, totals, mon = carry
+        (s, k, sums, mon, log), _ = lax.scan(inner, (s, k, _zeros_like_struct(en_struct), mon,
+                                                     _zeros_like_struct(log_struct)), None, length=block_steps)
+        totals = jax.tree_util.tree_map(jnp.add, totals, sums)
+        return (s, k, totals, mon), log
+
+    big = jnp.asarray(jnp.inf, dtype)
+    mon0 = _Monitor(t_cross=jnp.full(targets.shape, jnp.inf, dtype), p_acc_max=obs0.pressure,
+                    soc_volume_min=s0.acc.oil_volume / pp.acc.oil_max, p_res_min=big, t_gas_min=big,
+                    t_gas_max=-big, v_min=jnp.asarray(v0, dtype))
+    (s_end, _, totals, mon), logs = lax.scan(outer, (s0, jnp.int32(0), _zeros_like_struct(en_struct), mon0), None,
+                                             length=n_blocks)
+    e_end = tr.stored_energy(pp, s_end, groups)
+    obs1 = tr.gas.observe(design.accumulator, pp.acc, s_end.acc)
+    res0 = tr.gas.observe(design.reservoir, pp.res, tr.gas.GasState(pp.oil_total - s0.acc.oil_volume, s0.res_dtemp))
+    res1 = tr.gas.observe(design.reservoir, pp.res, tr.gas.GasState(pp.oil_total - s_end.acc.oil_volume,
+                                                                     s_end.res_dtemp))
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((s_end, totals))]))
+    out = dict(totals=totals, mon=mon, e0=e0, e_end=e_end, soc0=obs0.soc, soc1=obs1.soc, p0=obs0.pressure,
+               p1=obs1.pressure, du_gas=(obs1.internal_energy + res1.internal_energy)
+               - (obs0.internal_energy + res0.internal_energy), finite=finite, lhv=design.engine.lhv,
+               fuel_density=design.engine.fuel_density, p_max=design.accumulator.p_max,
+               p_lp_pre=design.reservoir.p_precharge, v0=jnp.asarray(v0, dtype))
+    return out, logs
+
+
+def _cast(tree, dtype):
+    def f(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+    return jax.tree_util.tree_map(f, tree)
+
+
+def _batched(designs) -> Design:
+    if isinstance(designs, (list, tuple)):
+        return stack_designs(designs)
+    if isinstance(designs, Design):
+        if np.ndim(designs.vehicle.chassis.mass) == 0:
+            return stack_designs([designs])
+        return designs
+    raise TypeError(f"designs must be a Design, a stacked batch of Designs or a list of them, got {type(designs)}")
+
+
+def _block_steps(dt, log_every):
+    block_s = 1.0 if log_every is None else float(log_every)
+    steps = int(round(block_s / dt))
+    per_second = 1.0 / block_s
+    if steps < 1 or abs(steps * dt - block_s) > 1e-9 * block_s or abs(per_second - round(per_second)) > 1e-9:
+        raise ValueError(f"log_every = {log_every}: must be a multiple of dt = {dt} that divides one second")
+    return steps, int(round(per_second))
+
+
+_COMPILED = {}
+
+
+def _compiled(scen_static, dt, block_steps, n_blocks, dtype):
+    key = (scen_static, float(dt), block_steps, n_blocks, jnp.dtype(dtype).name)
+    if key not in _COMPILED:
+        def run(designs, trace, soc0, v0, pedal, scen):
+            TRACE_COUNT["n"] += 1
+            one = lambda d, s, v, p: _run_one(d, trace, s, v, p, scen=scen, dt=dt, block_steps=block_steps,
+                                              n_blocks=n_blocks, dtype=dtype)
+            return jax.vmap(one)(designs, soc0, v0, pedal)
+        _COMPILED[key] = jax.jit(run, static_argnames=("scen",))
+    return _COMPILED[key]
+
+
+def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: float | None = None,
+             dtype=jnp.float32):
+    """Run ``scenario`` for every design of ``designs`` (a Design, a list, or a stacked batch).
+
+    Returns ``(metrics, history)``: ``metrics`` a dict of per-design numpy arrays named as in :data:`METRICS`
+    (plus ``audit_<term>_kj`` for every audit term); ``history`` ``None`` unless ``log_every`` (s, a multiple of dt
+    dividing one second) is given, then a dict of per-design arrays ``(batch, n_samples[, groups])`` of the
+    :class:`hydrojax.truck.StepLog` fields plus ``time_s``. The scenario's ``soc0``, ``v0`` and ``pedal`` may be
+    scalars or one value per design.
+    """
+    batch = _batched(designs)
+    n = batch_size(batch)
+    batch = _cast(batch, dtype)
+    block_steps, blocks_per_s = _block_steps(dt, log_every)
+    n_blocks = int(round(scenario.duration_s * blocks_per_s))
+    if n_blocks < 1:
+        raise ValueError(f"scenario {scenario.name!r}: duration {scenario.duration_s} s is shorter than one block")
+    per_design = [jnp.broadcast_to(jnp.asarray(x, dtype), (n,)) for x in (scenario.soc0, scenario.v0, scenario.pedal)]
+    trace = jnp.asarray(scenario.trace, dtype)
+    static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None)
+    fn = _compiled((scenario.name, scenario.kind, scenario.duration_s, trace.shape), dt, block_steps, n_blocks, dtype)
+    out, logs = fn(batch, trace, *per_design, scen=static_part)
+    out = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), out)
+    metrics = _metrics(scenario, out, logs, dt, blocks_per_s, n)
+    history = None
+    if log_every is not None:
+        history = {k: np.asarray(v) for k, v in vars_of(logs).items()}
+        history["time_s"] = (np.arange(1, n_blocks + 1) * block_steps * dt)
+    return metrics, history
+
+
+def vars_of(tree) -> dict:
+    return {f: getattr(tree, f) for f in tree.__dataclass_fields__}
+
+
+def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
+    t = vars_of(out["totals"])
+    mon = out["mon"]
+    fuel = t["fuel"]
+    dist = t["distance"]
+    lhv, rho_f = out["lhv"], out["fuel_density"]
+    fuel_energy = t["fuel_energy"]
+    # charge-sustaining correction: the stored-energy change at the run's own engine-to-accumulator efficiency
+    eta_charge = np.where(fuel_energy > 0.0, t["pump_out"] / np.maximum(fuel_energy, 1e-9), 0.30)
+    eta_charge = np.clip(eta_charge, 0.05, 1.0)
+    fuel_cs = fuel - out["du_gas"] / (lhv * eta_charge)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mpg_unc = np.where(fuel > 0.0, mx.mpg(dist, fuel, rho_f), np.inf)
+        mpg_cs = np.where(fuel_cs > 0.0, mx.mpg(dist, fuel_cs, rho_f), np.inf)
+    if scen.label == "city":
+        label = mx.label_city(mpg_cs)
+    elif scen.label == "highway":
+        label = mx.label_highway(mpg_cs)
+    else:
+        label = np.full(n, np.nan)
+    losses = sum(t[k] for k in AUDIT_LOSSES)
+    d_stored = out["e_end"] - out["e0"]
+    residual = fuel_energy - d_stored - losses
+    scale = np.maximum(fuel_energy, np.maximum(losses, 1.0))
+    m = {
+        "mpg_raw": mpg_cs, "mpg_raw_uncorrected": mpg_unc, "mpg_label": label, "fuel_kg": fuel,
+        "fuel_kg_corrected": fuel_cs, "distance_m": dist, "soc_start": out["soc0"], "soc_end": out["soc1"],
+        "soc_change": out["soc1"] - out["soc0"], "p_acc_start_pa": out["p0"], "p_acc_end_pa": out["p1"],
+        "p_acc_max_pa": mon.p_acc_max, "stored_energy_change_kj": out["du_gas"] / 1e3,
+        "engine_starts": t["starts"], "engine_on_s": t["engine_on_time"], "regen_kj": t["regen"] / 1e3,
+        "brake_kj": t["brake"] / 1e3, "fuel_energy_kj": fuel_energy / 1e3,
+        "audit_residual_pct": 100.0 * residual / scale, "audit_mismatch_pct": 100.0 * t["mismatch"] / scale,
+    }
+    for k in AUDIT_LOSSES + ("regen", "mismatch", "pump_out"):
+        m[f"audit_{k}_kj"] = t[k] / 1e3
+    m["audit_stored_change_kj"] = d_stored / 1e3
+    flags = np.where(out["finite"] > 0.5, 0, FLAGS["nan_inf"])
+    oob = ((mon.p_acc_max > 1.05 * out["p_max"]) | (mon.soc_volume_min < 0.0)
+           | (mon.p_res_min < 0.98 * out["p_lp_pre"]) | (mon.t_gas_min < 150.0) | (mon.t_gas_max > 600.0)
+           | (mon.v_min < -0.5))
+    flags = flags | np.where(oob, FLAGS["out_of_bounds"], 0)
+    nan = np.full(n, np.nan)
+    if scen.kind == "cycle":
+        speeds = np.asarray(logs.speed, np.float64)[:, blocks_per_s - 1::blocks_per_s]     # at t = 1, 2, ... s
+        speeds = np.concatenate([out["v0"][:, None], speeds], axis=1)
+        n_s = speeds.shape[1]
+        grid = np.arange(n_s, dtype=np.float64)
+        trace = np.interp(grid, np.arange(len(scen.trace)) * scen.trace_dt, np.asarray(scen.trace, np.float64))
+        lo, hi = mx.trace_tolerance_band(grid, trace)
+        outside, worst = mx.trace_errors(lo, hi, speeds)
+        ok = outside <= 0.01 * scen.duration_s
+        m.update(trace_s_outside=outside, trace_max_err_mph=worst / MPH, trace_ok=ok)
+        flags = flags | np.where(ok, 0, FLAGS["not_followed"])
+        m.update(t_0_30_s=nan, t_0_60_s=nan)
+    else:
+        m.update(trace_s_outside=nan, trace_max_err_mph=nan, trace_ok=np.ones(n, bool))
+        tc = np.asarray(mon.t_cross)
+        names = {round(30 * MPH, 6): "t_0_30_s", round(60 * MPH, 6): "t_0_60_s"}
+        m.update(t_0_30_s=nan, t_0_60_s=nan)
+        for j, target in enumerate(scen.targets_mps):
+            if round(target, 6) in names:
+                m[names[round(target, 6)]] = tc[:, j]
+        if scen.targets_mps:
+            flags = flags | np.where(np.all(np.isfinite(tc), axis=1), 0, FLAGS["target_not_reached"])
+    m["flags"] = flags.astype(np.int64)
+    return m

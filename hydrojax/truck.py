@@ -1,0 +1,327 @@
+"""The one place that wires the series hydraulic hybrid truck, in the causal order of SPEC §2:
+
+driver -> supervisory control (power management, allocation, braking blend) -> displacement and brake commands ->
+wheel pump/motors, lines, engine + pump, accumulator, reservoir -> wheels -> chassis.
+
+Hydraulic network (paper Fig. 1): one HP node (the accumulator) and one LP node (the reservoir). Every machine has
+an HP and an LP line; its port pressure difference is the node difference minus both line drops in the flow's
+direction, the drops taken at the previous step's flow (SPEC §2 allows it; the dt checks hold). The engine pump sits
+behind a check valve, so it neither delivers nor leaks while the engine is off. Oil is conserved by construction:
+one state (the HP oil volume) sets both gas volumes.
+
+Wheels are handled as groups with a multiplicity (``Groups``): the straight-line reduction (cycles, acceleration)
+runs two groups of two wheels, the full 7-DOF step four groups of one. Everything here is per design; batching is
+``jax.vmap`` in :mod:`hydrojax.simulate`.
+
+Energy audit (SPEC §8): the step returns the energy of every term over the step (J) in :class:`StepEnergy`; the
+scan sums them. Fuel energy = change of stored energy (gas internal energy of both vessels by BB u(T, v), vehicle and
+engine kinetic energy) + every loss; the residual is reported, not forced to zero.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import vehicle as veh
+from .components import engine as eng
+from .components import gas_accumulator as gas
+from .components import line as ln
+from .components import pump_motor as pm
+from .control import allocation as alloc
+from .control.driver import DriverState, driver_init, driver_step
+from .control.power_management import PMState, pm_init, pm_step
+from .design import Design, resolve
+from .numerics import smooth_step
+from .params import pytree_dataclass, state, static
+
+__all__ = ["Groups", "STRAIGHT", "FULL", "Prepared", "TruckState", "TruckInputs", "StepEnergy", "StepLog",
+           "prepare", "initial_state", "step", "stored_energy"]
+
+
+@pytree_dataclass
+class Groups:
+    """Wheel groups: which are front wheels and how many identical wheels each group stands for."""
+    is_front: tuple = static((1.0, 0.0))
+    multiplicity: tuple = static((2.0, 2.0))
+    straight: bool = static(True, "True: straight-line reduced vehicle step; False: full 7-DOF step")
+
+
+STRAIGHT = Groups()
+FULL = Groups(is_front=(1.0, 1.0, 0.0, 0.0), multiplicity=(1.0, 1.0, 1.0, 1.0), straight=False)
+
+
+@pytree_dataclass
+class Prepared:
+    """A resolved design plus its per-design constants (computed once per simulation, inside the trace)."""
+    design: Design
+    vehicle: veh.PreparedVehicle
+    acc: gas.GasConstants
+    res: gas.GasConstants
+    wheel_pm: pm.PumpMotorConst
+    pump: pm.PumpMotorConst
+    oil_total: jnp.ndarray = state("oil in HP accumulator + reservoir", "m^3")
+    m_eff: jnp.ndarray = state("mass plus wheel inertias over R^2 (the driver's feed-forward mass)", "kg")
+
+
+@pytree_dataclass
+class TruckState:
+    vehicle: object = state("veh.StraightState or veh.VehicleState")
+    x_pm: jnp.ndarray = state("wheel P/M displacement factors per group", "-")
+    x_pump: jnp.ndarray = state("engine pump displacement fraction (0..1, pumping)", "-")
+    engine: eng.EngineState = state("engine speed, speed-PI and on/off latch")
+    acc: gas.GasState = state("HP accumulator: oil volume (the one oil state) and gas temperature")
+    res_dtemp: jnp.ndarray = state("reservoir gas temperature minus wall", "K")
+    driver: DriverState = state("driver PI")
+    pm: PMState = state("power-management thermostat latch")
+    q_pm: jnp.ndarray = state("previous step's wheel P/M flows per group (line drops)", "m^3/s")
+    q_pump: jnp.ndarray = state("previous step's engine pump flow drawn from HP (< 0 delivering)", "m^3/s")
+
+
+@pytree_dataclass
+class TruckInputs:
+    """What a scenario prescribes at one step."""
+    v_ref: jnp.ndarray = state("trace speed now", "m/s")
+    v_ref_ahead: jnp.ndarray = state("trace speed one preview time ahead", "m/s")
+    pedal: jnp.ndarray = state("prescribed pedal in [-1, 1] (used where use_pedal = 1)", "-")
+    use_pedal: jnp.ndarray = state("1: the prescribed pedal drives; 0: the driver follows the trace", "-")
+    steer: jnp.ndarray = state("front road-wheel angle (full step only)", "rad")
+
+
+@pytree_dataclass
+class StepEnergy:
+    """Energy of every audit term over one step (J), truck totals."""
+    fuel: jnp.ndarray = state("fuel mass burnt", "kg")
+    fuel_energy: jnp.ndarray = state("fuel energy in (LHV)", "J")
+    engine_loss: jnp.ndarray = state("fuel energy not delivered at the crank (incl. start fuel, drag when off)", "J")
+    accessories: jnp.ndarray = state("accessory load (crank when on, accumulator when off)", "J")
+    start_loss: jnp.ndarray = state("engine start losses paid by the accumulator", "J")
+    pump_loss: jnp.ndarray = state("engine pump losses", "J")
+    pump_out: jnp.ndarray = state("hydraulic energy the engine pump delivers at its port", "J")
+    pm_loss: jnp.ndarray = state("wheel pump/motor losses", "J")
+    line_loss: jnp.ndarray = state("line pressure-drop losses", "J")
+    relief_loss: jnp.ndarray = state("relief-valve losses", "J")
+    gear_loss: jnp.ndarray = state("wheel gear losses", "J")
+    brake: jnp.ndarray = state("friction-brake dissipation", "J")
+    tyre_slip: jnp.ndarray = state("tyre slip dissipation", "J")
+    rolling: jnp.ndarray = state("rolling resistance", "J")
+    aero: jnp.ndarray = state("aerodynamic drag", "J")
+    grade: jnp.ndarray = state("work against grade (potential energy)", "J")
+    heat_wall: jnp.ndarray = state("gas-to-wall heat, both vessels", "J")
+    regen: jnp.ndarray = state("energy into the accumulator from pumping wheel P/Ms (their hydraulic output)", "J")
+    mismatch: jnp.ndarray = state("shaft-power timing of the explicit machine flows (mid-step vs start speed)", "J")
+    starts: jnp.ndarray = state("engine starts this step", "-")
+    engine_on_time: jnp.ndarray = state("time with the engine on", "s")
+    distance: jnp.ndarray = state("distance travelled", "m")
+
+
+@pytree_dataclass
+class StepLog:
+    """Instantaneous outputs for histories and metrics."""
+    speed: jnp.ndarray = state("vehicle speed Vx", "m/s")
+    soc: jnp.ndarray = state("HP accumulator SOC (design's definition)", "-")
+    soc_pressure: jnp.ndarray = state("HP accumulator SOC by pressure", "-")
+    p_acc: jnp.ndarray = state("HP accumulator pressure", "Pa")
+    p_res: jnp.ndarray = state("reservoir pressure", "Pa")
+    t_gas: jnp.ndarray = state("HP gas temperature", "K")
+    engine_on: jnp.ndarray = state("engine on (0/1)", "-")
+    engine_speed: jnp.ndarray = state("engine speed", "rad/s")
+    engine_torque: jnp.ndarray = state("engine brake torque", "N m")
+    engine_power: jnp.ndarray = state("engine brake power", "W")
+    engine_power_cmd: jnp.ndarray = state("power management's engine power command", "W")
+    acc_power: jnp.ndarray = state("hydraulic power into the HP accumulator (> 0 charging)", "W")
+    pedal: jnp.ndarray = state("pedal in [-1, 1]", "-")
+    pm_torque: jnp.ndarray = state("wheel P/M shaft torque per group", "N m")
+    x_pm: jnp.ndarray = state("wheel P/M displacement factor per group", "-")
+    brake_torque: jnp.ndarray = state("friction brake torque per group", "N m")
+    yaw_rate: jnp.ndarray = state("yaw rate (0 on the straight step)", "rad/s")
+    lateral_velocity: jnp.ndarray = state("Vy (0 on the straight step)", "m/s")
+    x: jnp.ndarray = state("ground position X", "m")
+    y: jnp.ndarray = state("ground position Y", "m")
+
+
+def _arr(t, dtype):
+    return jnp.asarray(t, dtype)
+
+
+def prepare(design: Design, groups: Groups) -> Prepared:
+    """Per-design constants. Derived defaults must be resolved (:func:`hydrojax.design.resolve`)."""
+    d = design
+    pv = veh.prepare(d.vehicle)
+    w = pv.params.wheel
+    driven = has_pm(d, groups, jnp.result_type(pv.inertia))
+    pv = pv.replace(inertia=w.wheel_inertia + w.gear_ratio ** 2 * w.pm_inertia * driven)   # free wheels: no rotor
+    acc, res = gas.prepare(d.accumulator), gas.prepare(d.reservoir)
+    oil_total = acc.oil_max * (1.0 + d.hydraulics.oil_margin)
+    p = pv.params
+    mult = jnp.asarray(groups.multiplicity)
+    m_eff = p.chassis.mass + jnp.sum(mult * pv.inertia) / (p.tire.radius * p.tire.radius)
+    return Prepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm), pump=pm.prepare(d.pump),
+                    oil_total=oil_total, m_eff=m_eff)
+
+
+def has_pm(design: Design, groups: Groups, dtype):
+    front = _arr(groups.is_front, dtype)
+    return front * design.layout.front_driven + (1.0 - front) * design.layout.rear_driven
+
+
+def initial_state(pp: Prepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32) -> TruckState:
+    """At rest (or rolling straight at ``v0``), HP accumulator at ``soc0`` with the gas at wall temperature, engine
+    off, every controller state zero."""
+    d = pp.design
+    n = len(groups.is_front)
+    z = jnp.zeros((), dtype)
+    if groups.straight:
+        vs = veh.initial_state_straight(pp.vehicle, v0, dtype)
+    else:
+        vs = veh.initial_state(pp.vehicle, v0, dtype)
+    acc = gas.initial_state(d.accumulator, pp.acc, soc0)
+    acc = gas.GasState(oil_volume=jnp.asarray(acc.oil_volume, dtype), dtemp=z + acc.dtemp)
+    return TruckState(vehicle=vs, x_pm=jnp.zeros((n,), dtype), x_pump=z, engine=eng.init_state(d.engine, dtype=dtype),
+                      acc=acc, res_dtemp=z, driver=driver_init(dtype), pm=pm_init(soc0, d.power, dtype),
+                      q_pm=jnp.zeros((n,), dtype), q_pump=z)
+
+
+def stored_energy(pp: Prepared, s: TruckState, groups: Groups):
+    """Energy stored in the states (J): gas + foam internal energy of both vessels, vehicle and engine kinetic."""
+    d = pp.design
+    acc = gas.observe(d.accumulator, pp.acc, s.acc)
+    res = gas.observe(d.reservoir, pp.res, gas.GasState(oil_volume=pp.oil_total - s.acc.oil_volume,
+                                                          dtemp=s.res_dtemp))
+    ke = (veh.kinetic_energy_straight(pp.vehicle, s.vehicle) if groups.straight
+          else veh.kinetic_energy(pp.vehicle, s.vehicle))
+    return acc.internal_energy + res.internal_energy + ke + 0.5 * d.engine.j_eq * s.engine.omega ** 2
+
+
+def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
+    """One fixed step of the whole truck. Returns ``(new_state, StepEnergy, StepLog)``."""
+    d = pp.design
+    dtype = s.x_pump.dtype
+    front = _arr(groups.is_front, dtype)
+    mult = _arr(groups.multiplicity, dtype)
+    driven = has_pm(d, groups, dtype)
+    p_v = pp.vehicle.params
+    radius, gear, eta_g = p_v.tire.radius, p_v.wheel.gear_ratio, p_v.wheel.gear_efficiency
+    mass, g = p_v.chassis.mass, p_v.chassis.g
+
+    # --- hydraulic nodes at the start of the step
+    acc = gas.observe(d.accumulator, pp.acc, s.acc)
+    lp_state = gas.GasState(oil_volume=pp.oil_total - s.acc.oil_volume, dtemp=s.res_dtemp)
+    res = gas.observe(d.reservoir, pp.res, lp_state)
+    dp_node = acc.pressure - res.pressure
+    drop_w = 2.0 * ln.pressure_drop(d.wheel_line, s.q_pm)       # HP + LP line, in the flow's direction
+    drop_p = 2.0 * ln.pressure_drop(d.pump_line, s.q_pump)
+    dp_w = dp_node - drop_w
+    dp_p = dp_node - drop_p
+
+    # --- driver: trace following or a prescribed pedal
+    v = s.vehicle.vx
+    omega_w = s.vehicle.omega
+    f_resist = (0.5 * p_v.chassis.rho_air * p_v.chassis.cda * v * jnp.abs(v)
+                + p_v.chassis.rolling_resistance * mass * g * jnp.tanh(v / 0.5))
+    t_pm_full = pp.wheel_pm.d * jnp.maximum(dp_w, 0.0)                        # x = 1 ideal P/M torque
+    t_drive_max = jnp.sum(mult * driven * gear * eta_g * t_pm_full)
+    t_brake_ref = mass * g * radius                                           # pedal -1: 1 g of braking
+    drv_state, a_dem = driver_step(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, jnp.zeros((), bool), dt)
+    t_dem = (pp.m_eff * a_dem + f_resist) * radius
+    pedal_drv = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
+    saturated = (pedal_drv > 1.0) | (pedal_drv < -1.0)
+    drv_state = _where_tree(saturated | (u.use_pedal > 0.5), s.driver, drv_state)   # anti-windup: hold
+    pedal = jnp.where(u.use_pedal > 0.5, u.pedal, jnp.clip(pedal_drv, -1.0, 1.0))
+    t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
+
+    # --- allocation and hydraulic-first braking
+    weights = alloc.drive_weights(d.allocation.drive_split_front, front, driven, mult)
+    drive_fade = smooth_step(acc.soc, 0.0, d.allocation.drive_soc_fade)
+    t_wheel_drive = jnp.maximum(t_total, 0.0) * drive_fade * weights
+    regen_cap = driven * gear * t_pm_full / eta_g
+    availability = (smooth_step(v, 0.5 * d.allocation.regen_v_min, d.allocation.regen_v_min)
+                    * (1.0 - smooth_step(acc.soc, d.allocation.regen_soc_max - 0.02, d.allocation.regen_soc_max))
+                    * (1.0 - smooth_step(acc.pressure, d.accumulator.p_max - 2.0 * d.accumulator.relief_band,
+                                         d.accumulator.p_max)))
+    regen, friction = alloc.blend_braking(d.allocation, jnp.minimum(t_total, 0.0), regen_cap, front, mult,
+                                          availability)
+    t_wheel_pm = t_wheel_drive + regen
+    omega_pm = gear * omega_w
+    motoring = t_wheel_pm * omega_w >= 0.0
+    t_pm_cmd = jnp.where(motoring, t_wheel_pm / (gear * eta_g), t_wheel_pm * eta_g / gear)
+    x_cmd = pm.x_for_torque(d.wheel_pm, t_pm_cmd, omega_pm, dp_w, pp.wheel_pm) * driven
+    x_pm = pm.actuator_step(d.wheel_pm, s.x_pm, x_cmd, dt) * driven
+    wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, dp_w, pp.wheel_pm)
+    q_w, t_pm, loss_w = wpm.q_hp * driven, wpm.t_shaft * driven, wpm.p_loss * driven
+
+    # --- power management and the engine + pump
+    e = d.engine
+    t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
+    p_max = eng.max_power(e, t_pump_max, omega_max)
+    p_demand = jnp.maximum(t_total * v / radius, 0.0) + e.accessory_power
+    pm_state, request, p_cmd = pm_step(d.power, s.pm, acc.soc, pedal, p_demand, p_max)
+    es, started, _ = eng.on_off_step(e, s.engine, request, dt)
+    start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
+    on = es.on
+    omega_des, torque_des, _, _ = eng.operating_point(e, p_cmd, t_pump_max, omega_max)
+    omega_des = jnp.where(on > 0.5, jnp.maximum(omega_des, e.omega_idle), es.omega)
+    torque_brake, torque_shaft = eng.shaft_torque(e, on, es.omega, torque_des * on)
+    ratio = e.pump_drive_ratio
+    x_p_cmd, es = eng.speed_control(e, es, omega_des, torque_shaft, ratio * pp.pump.d * jnp.maximum(dp_p, 0.0), dt)
+    x_pump = pm.actuator_step(d.pump, s.x_pump, x_p_cmd, dt) * on
+    omega_p = ratio * es.omega
+    pmp = pm.evaluate(d.pump, -x_pump, omega_p, dp_p, pp.pump)
+    q_p = pmp.q_hp * on                                          # check valve: nothing while off
+    t_load = -ratio * pmp.t_shaft * on                           # pump load on the crank
+    omega_e_new = eng.speed_step(e, es.omega, torque_shaft, t_load, dt)
+    omega_e_mid = 0.5 * (es.omega + omega_e_new)
+    es = es.replace(omega=omega_e_new)
+    fuel = eng.fuel_rate(e, omega_e_mid, torque_brake, on) * dt + start_fuel
+
+    # --- HP node balance: machines, accessories off-engine, starts, relief
+    dp_safe = jnp.maximum(dp_node, 1e5)
+    q_aux = (1.0 - on) * e.accessory_power / dp_safe
+    q_start = start_acc / (dp_safe * dt)
+    q_relief, p_relief = gas.relief(d.accumulator, pp.acc, acc.pressure, res.pressure)
+    q_out = jnp.sum(mult * q_w) + q_p + q_aux + q_start + q_relief
+    acc_new, acc_out = gas.step(d.accumulator, pp.acc, s.acc, -q_out, dt)
+    res_new, res_out = gas.step(d.reservoir, pp.res, lp_state, q_out, dt,
+                                oil_volume_new=pp.oil_total - acc_new.oil_volume)
+
+    # --- vehicle
+    if groups.straight:
+        vin = veh.StraightInputs(t_pm=t_pm, brake=friction)
+        vs, vo = veh.vehicle_step_straight(pp.vehicle, s.vehicle, vin, dt)
+        yaw, vy, xg, yg = jnp.zeros_like(v), jnp.zeros_like(v), vs.x, jnp.zeros_like(v)
+    else:
+        vin = veh.VehicleInputs(steer=u.steer, t_pm=t_pm, brake=friction)
+        vs, vo = veh.vehicle_step(pp.vehicle, s.vehicle, vin, dt)
+        yaw, vy, xg, yg = vs.r, vs.vy, vs.x, vs.y
+
+    # --- energy of every audit term over the step
+    fuel_energy = fuel * e.lhv
+    crank_work = torque_shaft * omega_e_mid * dt                 # delivered to the pump (and the shaft's KE)
+    acc_crank = on * (torque_brake - torque_shaft) * omega_e_mid * dt
+    line = jnp.sum(mult * q_w * drop_w) + q_p * drop_p
+    # The machines' flows use start-of-step speeds, the shafts mid-step ones (exact kinetic energy): the difference is
+    # a numerical term of the explicit coupling, reported (audit residual includes it), not hidden in a loss.
+    pm_shaft_start = jnp.sum(mult * wpm.p_shaft * driven)
+    mismatch = ((t_load * omega_e_mid - (-pmp.p_shaft * on)) - (vo.p_pm - pm_shaft_start)) * dt
+    regen_e = jnp.sum(mult * jnp.maximum(-q_w, 0.0) * dp_w) * dt
+    en = StepEnergy(
+        fuel=fuel, fuel_energy=fuel_energy, engine_loss=fuel_energy - crank_work - acc_crank,
+        accessories=acc_crank + q_aux * dp_node * dt, start_loss=start_loss, pump_loss=pmp.p_loss * on * dt,
+        pump_out=-q_p * dp_p * dt,
+        pm_loss=jnp.sum(mult * loss_w) * dt, line_loss=line * dt, relief_loss=p_relief * dt,
+        gear_loss=vo.p_gear_loss * dt, brake=vo.p_brake * dt, tyre_slip=vo.p_slip * dt, rolling=vo.p_rolling * dt,
+        aero=vo.p_aero * dt, grade=vo.p_grade * dt, heat_wall=acc_out.heat_to_wall + res_out.heat_to_wall,
+        regen=regen_e, mismatch=mismatch, starts=started, engine_on_time=on * dt, distance=vs.x - s.vehicle.x)
+    log = StepLog(
+        speed=vs.vx, soc=acc_out.soc, soc_pressure=acc_out.soc_pressure, p_acc=acc_out.pressure,
+        p_res=res_out.pressure, t_gas=acc_out.temperature, engine_on=on, engine_speed=es.omega,
+        engine_torque=torque_brake, engine_power=torque_brake * omega_e_mid, engine_power_cmd=p_cmd * on,
+        acc_power=-q_out * acc.pressure, pedal=pedal, pm_torque=t_pm, x_pm=x_pm, brake_torque=vo.t_brake,
+        yaw_rate=yaw, lateral_velocity=vy, x=xg, y=yg)
+    new = TruckState(vehicle=vs, x_pm=x_pm, x_pump=x_pump, engine=es, acc=acc_new, res_dtemp=res_new.dtemp,
+                     driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p)
+    return new, en, log
+
+
+def _where_tree(cond, a, b):
+    """Elementwise ``where(cond, a, b)`` over two pytrees of the same structure."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
