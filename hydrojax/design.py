@@ -141,6 +141,18 @@ def resolve(design: Design) -> Design:
 
 # ------------------------------------------------------------------------------------------------ the table
 
+# Derived defaults named at the design level (full dotted paths; the components' own notes use local names).
+DERIVED = {
+    "vehicle.chassis.izz": ("vehicle.chassis.mass, vehicle.chassis.weight_front, vehicle.chassis.wheelbase", None),
+    "vehicle.tire.fz_nominal": ("vehicle.chassis.mass, vehicle.chassis.g",
+                                "tyre nominal load FNOMIN*LFZO; default the average static wheel load m*g/4"),
+    "reservoir.volume": ("accumulator.*, reservoir.p_precharge, hydraulics.reservoir_p_limit, hydraulics.oil_margin",
+                         "reservoir shell volume; default holds the HP oil swing plus the margin at the pressure limit"),
+    "pump.speed_rated": ("pump.displacement, pump.speed_rated_ref, pump.displacement_rated_ref", None),
+    "wheel_pm.speed_rated": ("wheel_pm.displacement, wheel_pm.speed_rated_ref, wheel_pm.displacement_rated_ref", None),
+}
+
+
 def parameters():
     """The table of every sweepable leaf of a design (a pandas DataFrame): path, unit, default (the paper design's
     value, derived ones resolved), min, max, description, derived_from."""
@@ -153,6 +165,10 @@ def parameters():
         if r["default"] is None:
             r["default"] = float(np.asarray(get_path(resolved, r["path"])))
         r["default"] = float(np.asarray(r["default"]))
+        r["derived_from"] = r["derived_from"] or ""
+        if r["path"] in DERIVED:
+            r["derived_from"], desc = DERIVED[r["path"]]
+            r["description"] = desc or r["description"]
         rows.append(r)
     return pd.DataFrame(rows, columns=["path", "unit", "default", "min", "max", "description", "derived_from"])
 

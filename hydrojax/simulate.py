@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import metrics as mx
 from . import truck as tr
@@ -173,6 +174,23 @@ def _block_steps(dt, log_every):
     return steps, int(round(per_second))
 
 
+def _pad(x, pad):
+    """Append ``pad`` copies of the last entry along the leading axis."""
+    return x if pad == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
+
+
+def _shard(batch, n):
+    """Pad the batch to a multiple of the local device count and shard it over the devices (both CPU cores when
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=2``; every GPU). Returns (batch, pad, sharding or None)."""
+    devices = jax.local_devices()
+    if len(devices) < 2:
+        return batch, 0, None
+    pad = (-n) % len(devices)
+    batch = jax.tree_util.tree_map(lambda x: _pad(x, pad), batch)
+    sharding = NamedSharding(Mesh(np.array(devices), ("design",)), PartitionSpec("design"))
+    return jax.device_put(batch, sharding), pad, sharding
+
+
 _COMPILED = {}
 
 
@@ -201,16 +219,21 @@ def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: flo
     batch = _batched(designs)
     n = batch_size(batch)
     batch = _cast(batch, dtype)
+    batch, pad, sharding = _shard(batch, n)
     block_steps, blocks_per_s = _block_steps(dt, log_every)
     n_blocks = int(round(scenario.duration_s * blocks_per_s))
     if n_blocks < 1:
         raise ValueError(f"scenario {scenario.name!r}: duration {scenario.duration_s} s is shorter than one block")
-    per_design = [jnp.broadcast_to(jnp.asarray(x, dtype), (n,)) for x in (scenario.soc0, scenario.v0, scenario.pedal)]
+    per_design = [_pad(jnp.broadcast_to(jnp.asarray(x, dtype), (n,)), pad) for x in
+                  (scenario.soc0, scenario.v0, scenario.pedal)]
+    if sharding is not None:
+        per_design = [jax.device_put(x, sharding) for x in per_design]
     trace = jnp.asarray(scenario.trace, dtype)
     static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None)
     fn = _compiled((scenario.name, scenario.kind, scenario.duration_s, trace.shape), dt, block_steps, n_blocks, dtype)
     out, logs = fn(batch, trace, *per_design, scen=static_part)
-    out = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), out)
+    out = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64)[:n], out)
+    logs = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], logs)
     metrics = _metrics(scenario, out, logs, dt, blocks_per_s, n)
     history = None
     if log_every is not None:

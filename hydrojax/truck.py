@@ -153,7 +153,7 @@ def prepare(design: Design, groups: Groups) -> Prepared:
     acc, res = gas.prepare(d.accumulator), gas.prepare(d.reservoir)
     oil_total = acc.oil_max * (1.0 + d.hydraulics.oil_margin)
     p = pv.params
-    mult = jnp.asarray(groups.multiplicity)
+    mult = jnp.asarray(groups.multiplicity, jnp.result_type(pv.inertia))
     m_eff = p.chassis.mass + jnp.sum(mult * pv.inertia) / (p.tire.radius * p.tire.radius)
     return Prepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm), pump=pm.prepare(d.pump),
                     oil_total=oil_total, m_eff=m_eff)
