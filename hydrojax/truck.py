@@ -240,14 +240,21 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
                                          d.accumulator.p_max)))
     regen, friction = alloc.blend_braking(d.allocation, jnp.minimum(t_total, 0.0), regen_cap, front, mult,
                                           availability)
-    t_wheel_pm = t_wheel_drive + regen
     omega_pm = gear * omega_w
-    motoring = t_wheel_pm * omega_w >= 0.0
-    t_pm_cmd = jnp.where(motoring, t_wheel_pm / (gear * eta_g), t_wheel_pm * eta_g / gear)
-    x_cmd = pm.x_for_torque(d.wheel_pm, t_pm_cmd, omega_pm, dp_w, pp.wheel_pm) * driven
+
+    def pm_command(t_wheel):
+        motoring = t_wheel * omega_w >= 0.0
+        t_cmd = jnp.where(motoring, t_wheel / (gear * eta_g), t_wheel * eta_g / gear)
+        return t_cmd, pm.x_for_torque(d.wheel_pm, t_cmd, omega_pm, dp_w, pp.wheel_pm) * driven
+
+    t_wheel_pm = t_wheel_drive + regen
+    engaged = driven
+    if d.allocation.loss_minimising:
+        t_wheel_pm, engaged = _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_pm, dp_w)
+    _, x_cmd = pm_command(t_wheel_pm)
     x_pm = pm.actuator_step(d.wheel_pm, s.x_pm, x_cmd, dt) * driven
     wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, dp_w, pp.wheel_pm)
-    q_w, t_pm, loss_w = wpm.q_hp * driven, wpm.t_shaft * driven, wpm.p_loss * driven
+    q_w, t_pm, loss_w = wpm.q_hp * engaged, wpm.t_shaft * engaged, wpm.p_loss * engaged
 
     # --- power management and the engine + pump
     e = d.engine
@@ -320,6 +327,32 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     new = TruckState(vehicle=vs, x_pm=x_pm, x_pump=x_pump, engine=es, acc=acc_new, res_dtemp=res_new.dtemp,
                      driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p)
     return new, en, log
+
+
+def _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_pm, dp_w):
+    """Loss-minimising allocation (SPEC §4 option): the same total P/M wheel torque on the fixed split, on the front
+    machines alone or on the rear machines alone, whichever loses least power in the machines at this step (at light
+    load fewer machines at higher x run more efficiently). Candidates a machine could not deliver are excluded.
+
+    A machine given no torque is isolated (a valve on its HP port and a clutch, both assumed ideal and instant), so
+    it neither leaks nor drags: without that, the x-independent losses (Coulomb friction ~ d*dP, leakage) of an idle
+    but connected machine leave nothing to gain. Returns (per-wheel torque, engaged mask)."""
+    total = jnp.sum(mult * t_wheel_pm)
+    cands = [t_wheel_pm]
+    for axle in (front, 1.0 - front):
+        w = axle * driven
+        n_axle = jnp.sum(mult * w)
+        cands.append(total * w / jnp.maximum(n_axle, 1.0))
+    losses = []
+    t_full = pp.wheel_pm.d * jnp.maximum(dp_w, 0.0)
+    masks = [driven, front * driven, (1.0 - front) * driven]
+    for k, (cand, mask) in enumerate(zip(cands, masks)):
+        t_cmd, x = pm_command(cand)
+        loss = jnp.sum(mult * pm.evaluate(d.wheel_pm, x, omega_pm, dp_w, pp.wheel_pm).p_loss * mask)
+        feasible = (jnp.all(jnp.abs(t_cmd) <= 0.95 * t_full + (1.0 - mask) * 1e30) & (jnp.sum(mask) > 0.0)) | (k == 0)
+        losses.append(jnp.where(feasible, loss, jnp.inf))
+    best = jnp.argmin(jnp.stack(losses))
+    return jnp.stack(cands)[best], jnp.stack(masks)[best]
 
 
 def _where_tree(cond, a, b):

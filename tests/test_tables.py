@@ -72,3 +72,22 @@ def test_dotted_paths_and_param_rows():
     assert [r["path"] for r in rows] == ["acc.volume", "mass"] and rows[0]["unit"] == "m^3"
     leaves = jax.tree_util.tree_leaves(d)
     assert len(leaves) == 2     # the static count is not a leaf
+
+
+def test_every_data_file_is_package_data_and_readable_through_importlib_resources():
+    """A plain `pip install .` ships hydrojax/data through the package-data globs of pyproject.toml; every file
+    there must match one, and be found through importlib.resources."""
+    import fnmatch
+    import pathlib
+    import tomllib
+
+    from hydrojax.datafiles import data_file
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["hydrojax"]
+    files = [p.relative_to(root / "hydrojax") for p in (root / "hydrojax" / "data").rglob("*")
+             if p.is_file() and p.suffix != ".py" and "__pycache__" not in p.parts]
+    assert len(files) >= 8
+    for f in files:
+        assert any(fnmatch.fnmatch(str(f), g) for g in globs), f"{f} is not package data"
+        assert data_file(str(f.relative_to("data"))).read_bytes() == (root / "hydrojax" / f).read_bytes()

@@ -172,3 +172,13 @@ def test_fwd_rear_wheels_carry_no_torque_and_per_design_start_soc():
     m, h = hj.simulate(sc, [fwd, fwd], log_every=1.0)
     assert np.all(h["pm_torque"][:, :, 1] == 0.0) and np.abs(h["pm_torque"][:, :, 0]).max() > 10.0
     assert m["soc_start"] == pytest.approx([0.4, 0.6], abs=1e-5)
+
+
+def test_loss_minimising_allocation_lowers_the_machine_losses(paper):
+    """At light load fewer machines at higher displacement lose less (SPEC §4 option)."""
+    lm = paper.replace(allocation=paper.allocation.replace(loss_minimising=True))
+    sc = hj.drive_cycle("udds", duration_s=120)
+    base, _ = hj.simulate(sc, paper)
+    opt, _ = hj.simulate(sc, lm)
+    assert bool(opt["trace_ok"][0]) and abs(opt["audit_residual_pct"][0]) < 1.0
+    assert opt["audit_pm_loss_kj"][0] < 0.9 * base["audit_pm_loss_kj"][0]

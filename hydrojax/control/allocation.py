@@ -6,7 +6,7 @@ here are per wheel (N m at the wheel), totals are per truck.
 """
 import jax.numpy as jnp
 
-from ..params import param, pytree_dataclass
+from ..params import param, pytree_dataclass, static
 
 __all__ = ["AllocationParams", "drive_weights", "split_drive", "blend_braking"]
 
@@ -17,6 +17,8 @@ class AllocationParams:
     brake_split_front: float = param(0.60, "-", 0.0, 1.0, "front share of the friction-brake torque (estimate)")
     regen_v_min: float = param(1.0, "m/s", 0.0, 5.0, "speed below which pumping is faded out and brakes take over")
     regen_soc_max: float = param(0.98, "-", 0.5, 1.0, "accumulator SOC above which regeneration is faded out")
+    loss_minimising: bool = static(False, "True: each step put the P/M torque on the split, the front or the rear "
+                                          "machines, whichever loses least (SPEC §4 option); False: fixed split")
     drive_soc_fade: float = param(0.05, "-", 0.005, 0.3,
                                   "propulsion torque fades to zero as SOC falls from this value to 0, so the "
                                   "accumulator never runs dry (the engine pump then sets the drive power: CVT mode)")
