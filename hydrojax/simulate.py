@@ -22,6 +22,7 @@ from . import truck as tr
 from .design import Design, batch_size, resolve, stack_designs
 from .params import pytree_dataclass, state
 from .scenarios import Scenario
+from .tables import interp
 from .units import MPH
 from .vehicle import DEFAULT_DT
 
@@ -35,15 +36,16 @@ AUDIT_LOSSES = ("engine_loss", "accessories", "start_loss", "pump_loss", "pm_los
                 "gear_loss", "brake", "tyre_slip", "rolling", "aero", "grade", "heat_wall")
 
 METRICS = {
-    "mpg_raw": "MPG on the cycle, charge-sustaining corrected (fuel for the stored-energy change at the run's own "
-               "engine-to-accumulator efficiency)",
+    "mpg_raw": "MPG on the cycle, charge-sustaining corrected (fuel for the change of the accumulators' available "
+               "energy at the marginal engine-to-accumulator efficiency)",
     "mpg_raw_uncorrected": "MPG on the cycle from the fuel burnt",
     "mpg_label": "EPA label-adjusted MPG (2008 city or highway formula on mpg_raw; NaN for unlabelled cycles)",
     "fuel_kg": "fuel burnt, kg", "fuel_kg_corrected": "charge-sustaining corrected fuel, kg",
     "distance_m": "distance travelled, m",
     "soc_start": "HP SOC at the start", "soc_end": "HP SOC at the end", "soc_change": "soc_end - soc_start",
     "p_acc_start_pa": "HP pressure at the start, Pa", "p_acc_end_pa": "HP pressure at the end, Pa",
-    "p_acc_max_pa": "highest HP pressure, Pa", "stored_energy_change_kj": "gas internal energy change, both vessels",
+    "p_acc_max_pa": "highest HP pressure, Pa",
+    "available_energy_change_kj": "change of the energy available from both vessels against the wall, U - T_w S",
     "trace_s_outside": "seconds outside +-2 mph of the trace within +-1 s", "trace_max_err_mph": "worst excursion",
     "trace_ok": "at most 1 % of the trace's seconds outside the band (EPA tolerance)",
     "t_0_30_s": "0-30 mph time, s (inf: not reached; NaN: not an acceleration run)",
@@ -136,13 +138,15 @@ def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, bloc
                                              length=n_blocks)
     e_end = tr.stored_energy(pp, s_end, groups)
     obs1 = tr.gas.observe(design.accumulator, pp.acc, s_end.acc)
-    res0 = tr.gas.observe(design.reservoir, pp.res, tr.gas.GasState(pp.oil_total - s0.acc.oil_volume, s0.res_dtemp))
-    res1 = tr.gas.observe(design.reservoir, pp.res, tr.gas.GasState(pp.oil_total - s_end.acc.oil_volume,
-                                                                     s_end.res_dtemp))
+    lp = lambda st: tr.gas.GasState(pp.oil_total - st.acc.oil_volume, st.res_dtemp)
+    avail = lambda st: (tr.gas.available_energy(design.accumulator, pp.acc, st.acc)
+                        + tr.gas.available_energy(design.reservoir, pp.res, lp(st)))
+    e = design.engine
+    line_fuel = interp(e.line_fuel, design.power.p_threshold)
+    eta_engine = design.power.p_threshold / jnp.maximum(line_fuel * e.lhv, 1e-9)   # at P_thr on the min-BSFC line
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((s_end, totals))]))
     out = dict(totals=totals, mon=mon, e0=e0, e_end=e_end, soc0=obs0.soc, soc1=obs1.soc, p0=obs0.pressure,
-               p1=obs1.pressure, du_gas=(obs1.internal_energy + res1.internal_energy)
-               - (obs0.internal_energy + res0.internal_energy), finite=finite, lhv=design.engine.lhv,
+               p1=obs1.pressure, d_avail=avail(s_end) - avail(s0), eta_engine=eta_engine, finite=finite, lhv=design.engine.lhv,
                fuel_density=design.engine.fuel_density, p_max=design.accumulator.p_max,
                p_lp_pre=design.reservoir.p_precharge, v0=jnp.asarray(v0, dtype))
     return out, logs
@@ -253,10 +257,13 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
     dist = t["distance"]
     lhv, rho_f = out["lhv"], out["fuel_density"]
     fuel_energy = t["fuel_energy"]
-    # charge-sustaining correction: the stored-energy change at the run's own engine-to-accumulator efficiency
-    eta_charge = np.where(fuel_energy > 0.0, t["pump_out"] / np.maximum(fuel_energy, 1e-9), 0.30)
-    eta_charge = np.clip(eta_charge, 0.05, 1.0)
-    fuel_cs = fuel - out["du_gas"] / (lhv * eta_charge)
+    # Charge-sustaining correction: the change of the energy available from both vessels against the wall
+    # (U - T_w S), bought back at the marginal engine-to-accumulator efficiency: the engine at the threshold power
+    # on its min-BSFC line times the run's average pump efficiency (0.9 if the pump never ran).
+    pump_in = t["pump_out"] + t["pump_loss"]
+    eta_pump = np.where(pump_in > 0.0, t["pump_out"] / np.maximum(pump_in, 1e-9), 0.9)
+    eta_charge = np.clip(out["eta_engine"] * eta_pump, 0.05, 1.0)
+    fuel_cs = fuel - out["d_avail"] / (lhv * eta_charge)
     with np.errstate(divide="ignore", invalid="ignore"):
         mpg_unc = np.where(fuel > 0.0, mx.mpg(dist, fuel, rho_f), np.inf)
         mpg_cs = np.where(fuel_cs > 0.0, mx.mpg(dist, fuel_cs, rho_f), np.inf)
@@ -274,7 +281,7 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
         "mpg_raw": mpg_cs, "mpg_raw_uncorrected": mpg_unc, "mpg_label": label, "fuel_kg": fuel,
         "fuel_kg_corrected": fuel_cs, "distance_m": dist, "soc_start": out["soc0"], "soc_end": out["soc1"],
         "soc_change": out["soc1"] - out["soc0"], "p_acc_start_pa": out["p0"], "p_acc_end_pa": out["p1"],
-        "p_acc_max_pa": mon.p_acc_max, "stored_energy_change_kj": out["du_gas"] / 1e3,
+        "p_acc_max_pa": mon.p_acc_max, "available_energy_change_kj": out["d_avail"] / 1e3,
         "engine_starts": t["starts"], "engine_on_s": t["engine_on_time"], "regen_kj": t["regen"] / 1e3,
         "brake_kj": t["brake"] / 1e3, "fuel_energy_kj": fuel_energy / 1e3,
         "audit_residual_pct": 100.0 * residual / scale, "audit_mismatch_pct": 100.0 * t["mismatch"] / scale,

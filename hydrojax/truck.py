@@ -146,6 +146,8 @@ def _arr(t, dtype):
 def prepare(design: Design, groups: Groups) -> Prepared:
     """Per-design constants. Derived defaults must be resolved (:func:`hydrojax.design.resolve`)."""
     d = design
+    if groups.straight and tuple(groups.multiplicity) != (2.0, 2.0):
+        raise ValueError("the straight-line vehicle step stands for two wheels per axle: multiplicity (2, 2)")
     pv = veh.prepare(d.vehicle)
     w = pv.params.wheel
     driven = has_pm(d, groups, jnp.result_type(pv.inertia))
@@ -219,20 +221,21 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     f_resist = (0.5 * p_v.chassis.rho_air * p_v.chassis.cda * v * jnp.abs(v)
                 + p_v.chassis.rolling_resistance * mass * g * jnp.tanh(v / 0.5))
     t_pm_full = pp.wheel_pm.d * jnp.maximum(dp_w, 0.0)                        # x = 1 ideal P/M torque
-    t_drive_max = jnp.sum(mult * driven * gear * eta_g * t_pm_full)
+    drive_fade = smooth_step(acc.soc, 0.0, d.allocation.drive_soc_fade)       # the accumulator never runs dry
+    t_drive_max = jnp.sum(mult * driven * gear * eta_g * t_pm_full) * drive_fade
     t_brake_ref = mass * g * radius                                           # pedal -1: 1 g of braking
     drv_state, a_dem = driver_step(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, jnp.zeros((), bool), dt)
     t_dem = (pp.m_eff * a_dem + f_resist) * radius
     pedal_drv = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
-    saturated = (pedal_drv > 1.0) | (pedal_drv < -1.0)
-    drv_state = _where_tree(saturated | (u.use_pedal > 0.5), s.driver, drv_state)   # anti-windup: hold
+    err = u.v_ref - v
+    winding = ((pedal_drv > 1.0) & (err > 0.0)) | ((pedal_drv < -1.0) & (err < 0.0))    # anti-windup
+    drv_state = _where_tree(winding | (u.use_pedal > 0.5), s.driver, drv_state)
     pedal = jnp.where(u.use_pedal > 0.5, u.pedal, jnp.clip(pedal_drv, -1.0, 1.0))
     t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
 
     # --- allocation and hydraulic-first braking
     weights = alloc.drive_weights(d.allocation.drive_split_front, front, driven, mult)
-    drive_fade = smooth_step(acc.soc, 0.0, d.allocation.drive_soc_fade)
-    t_wheel_drive = jnp.maximum(t_total, 0.0) * drive_fade * weights
+    t_wheel_drive = jnp.maximum(t_total, 0.0) * weights
     regen_cap = driven * gear * t_pm_full / eta_g
     availability = (smooth_step(v, 0.5 * d.allocation.regen_v_min, d.allocation.regen_v_min)
                     * (1.0 - smooth_step(acc.soc, d.allocation.regen_soc_max - 0.02, d.allocation.regen_soc_max))
@@ -261,7 +264,9 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
     p_max = eng.max_power(e, t_pump_max, omega_max)
     p_demand = jnp.maximum(t_total * v / radius, 0.0) + e.accessory_power
-    pm_state, request, p_cmd = pm_step(d.power, s.pm, acc.soc, pedal, p_demand, p_max)
+    # kick-down only from a prescribed full pedal: the cycle driver floors the pedal at brisk launches where the
+    # wheel torque is pressure-limited, and a start there buys nothing
+    pm_state, request, p_cmd = pm_step(d.power, s.pm, acc.soc, pedal * u.use_pedal, p_demand, p_max)
     es, started, _ = eng.on_off_step(e, s.engine, request, dt)
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
     on = es.on
@@ -273,7 +278,7 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     x_pump = pm.actuator_step(d.pump, s.x_pump, x_p_cmd, dt) * on
     omega_p = ratio * es.omega
     pmp = pm.evaluate(d.pump, -x_pump, omega_p, dp_p, pp.pump)
-    q_p = pmp.q_hp * on                                          # check valve: nothing while off
+    q_p = pmp.q_hp * on        # isolated while off; while on at x ~ 0 its small leakage may run back through it
     t_load = -ratio * pmp.t_shaft * on                           # pump load on the crank
     omega_e_new = eng.speed_step(e, es.omega, torque_shaft, t_load, dt)
     omega_e_mid = 0.5 * (es.omega + omega_e_new)
@@ -307,7 +312,7 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     line = jnp.sum(mult * q_w * drop_w) + q_p * drop_p
     # The machines' flows use start-of-step speeds, the shafts mid-step ones (exact kinetic energy): the difference is
     # a numerical term of the explicit coupling, reported (audit residual includes it), not hidden in a loss.
-    pm_shaft_start = jnp.sum(mult * wpm.p_shaft * driven)
+    pm_shaft_start = jnp.sum(mult * wpm.p_shaft * engaged)
     mismatch = ((t_load * omega_e_mid - (-pmp.p_shaft * on)) - (vo.p_pm - pm_shaft_start)) * dt
     regen_e = jnp.sum(mult * jnp.maximum(-q_w, 0.0) * dp_w) * dt
     en = StepEnergy(

@@ -375,3 +375,22 @@ def test_gradients_finite_and_match_fd(q, dtemp0):
         for dtype in (jnp.float32, jnp.float64):
             xt = cast(x0.at[2].set(tau), dtype)
             assert np.all(np.isfinite(np.asarray(_grad_fn(xt, cast(q, dtype), cast(dtemp0, dtype)))))
+
+
+def test_available_energy_rises_by_the_isothermal_work():
+    """At wall temperature U - T_w*S is the Helmholtz energy, whose change is the isothermal work p dV: charging the
+    default accumulator from empty to SOC 1 stores ~0.988 MJ (SPEC §3.3; BB quadrature in the report)."""
+    import numpy as np
+    from scipy.integrate import quad
+
+    import hydrojax.components.gas_accumulator as ga
+
+    p = ga.GasParams()
+    c = ga.prepare(p)
+    empty = ga.GasState(oil_volume=jnp.asarray(0.0), dtemp=jnp.asarray(0.0))
+    full = ga.GasState(oil_volume=c.oil_max, dtemp=jnp.asarray(0.0))
+    d_avail = float(ga.available_energy(p, c, full) - ga.available_energy(p, c, empty))
+    work, _ = quad(lambda oil: float(ga.pressure(p.T_wall, (p.volume - oil) / c.mass)), 0.0, float(c.oil_max))
+    assert d_avail == pytest.approx(work, rel=1e-6)      # an identity of the closed forms
+    assert d_avail == pytest.approx(0.988e6, rel=5e-3)
+    assert np.isfinite(float(jax.grad(lambda o: ga.available_energy(p, c, ga.GasState(o, jnp.asarray(1.0))))(0.02)))

@@ -78,7 +78,7 @@ __all__ = [
     "RU", "M_N2", "BB_A0", "BB_A", "BB_B0", "BB_B", "BB_C", "CV0",
     "GasParams", "GasConstants", "GasState", "GasOutputs", "reservoir_params",
     "pressure", "dp_dT_v", "cv", "u", "entropy", "specific_volume",
-    "prepare", "initial_state", "state_at", "observe", "step", "relief", "soc_volume", "soc_pressure",
+    "prepare", "initial_state", "state_at", "observe", "available_energy", "step", "relief", "soc_volume", "soc_pressure",
 ]
 
 # Beattie-Bridgeman constants for nitrogen, SI molar basis (SPEC §3.3).
@@ -305,6 +305,18 @@ def _outputs(params, consts, oil_volume, dtemp, heat_to_wall):
     energy = consts.mass * ((CV0 + consts.foam_heat) * dtemp + _u_residual(T, r))
     return GasOutputs(pressure=p, temperature=T, gas_volume=V, soc=soc, soc_volume=s_vol, soc_pressure=s_p,
                       internal_energy=energy, heat_to_wall=heat_to_wall)
+
+
+def available_energy(params: GasParams, consts: GasConstants, st: GasState):
+    """Energy available from the gas (and foam) against the wall as surroundings, U - T_w*S (J, up to a constant):
+    the work an ideal process could recover returning the vessel to wall temperature. Unlike U alone it rises with
+    the oil stored at wall temperature (an isothermal compression sends its work to the wall as heat, so U barely
+    changes). Used for the charge-sustaining correction; not on the hot path."""
+    T = params.T_wall + st.dtemp
+    v = _gas_volume(params, st.oil_volume) / consts.mass
+    gas = consts.mass * (u(T, v) - params.T_wall * entropy(T, v))
+    foam = consts.mass * consts.foam_heat * (st.dtemp - params.T_wall * jnp.log(T / params.T_wall))
+    return gas + foam
 
 
 def observe(params: GasParams, consts: GasConstants, st: GasState) -> GasOutputs:

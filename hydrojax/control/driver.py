@@ -1,8 +1,9 @@
 """Cycle driver: feed-forward plus PI on speed error with a short preview (SPEC §4).
 
 The driver works in acceleration units so its gains do not depend on the truck's mass: it asks for an acceleration
-``a_dem = a_ff + kp*e + ki*integral(e)``, with ``e`` the error to the trace speed a preview time ahead and ``a_ff``
-the trace's slope over the preview. The wiring converts ``a_dem`` to a tractive-force demand with the truck's own
+``a_dem = a_ff + kp*e + ki*integral(e)``, with ``e`` the error to the trace speed now (the end of the step) and
+``a_ff`` the trace's slope over the preview (the preview enters the feed-forward only, so in steady tracking the
+truck is not ahead of the trace). The wiring converts ``a_dem`` to a tractive-force demand with the truck's own
 mass and resistance estimate, and to a pedal in [-1, 1] as a fraction of what the drive (or the brakes) can give.
 """
 import jax.numpy as jnp
@@ -36,7 +37,7 @@ def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, satu
     """
     tp = jnp.maximum(p.preview_s, 1e-3)
     a_ff = (v_ref_ahead - v_ref_now) / tp
-    err = v_ref_ahead - v
+    err = v_ref_now - v
     a_dem = a_ff + p.kp * err + p.ki * s.integral
     grow = jnp.where(saturated & (jnp.sign(err) == jnp.sign(a_dem)), 0.0, err)
     integral = jnp.clip(s.integral + grow * dt, -p.integral_limit, p.integral_limit)
