@@ -22,7 +22,6 @@ from . import truck as tr
 from .design import Design, batch_size, resolve, stack_designs
 from .params import pytree_dataclass, state
 from .scenarios import Scenario
-from .tables import interp
 from .units import MPH
 from .vehicle import DEFAULT_DT
 
@@ -33,7 +32,7 @@ TRACE_COUNT = {"n": 0}
 FLAGS = {"nan_inf": 1, "out_of_bounds": 2, "not_followed": 4, "target_not_reached": 8}
 
 AUDIT_LOSSES = ("engine_loss", "accessories", "start_loss", "pump_loss", "pm_loss", "line_loss", "relief_loss",
-                "gear_loss", "brake", "tyre_slip", "rolling", "aero", "grade", "heat_wall")
+                "driveline_loss", "gear_loss", "brake", "tyre_slip", "rolling", "aero", "grade", "heat_wall")
 
 METRICS = {
     "mpg_raw": "MPG on the cycle, charge-sustaining corrected (fuel for the change of the accumulators' available "
@@ -78,6 +77,12 @@ def _zeros_like_struct(struct):
     return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), struct)
 
 
+def _model(design):
+    """The module that steps this kind of design (same prepare/initial_state/step/stored_energy/summary API)."""
+    from . import conventional
+    return conventional if isinstance(design, conventional.ConventionalDesign) else tr
+
+
 def _interp_trace(trace, t, trace_dt):
     n = trace.shape[0]
     s = jnp.clip(t / trace_dt, 0.0, n - 1.0)
@@ -88,11 +93,12 @@ def _interp_trace(trace, t, trace_dt):
 
 def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, block_steps, n_blocks, dtype):
     groups = scen.groups
-    pp = tr.prepare(design, groups)
-    soc0 = jnp.where(jnp.isnan(soc0), design.power.soc_high, soc0).astype(dtype)
-    s0 = tr.initial_state(pp, groups, soc0, v0, dtype)
-    e0 = tr.stored_energy(pp, s0, groups)
-    obs0 = tr.gas.observe(design.accumulator, pp.acc, s0.acc)
+    model = _model(design)
+    pp = model.prepare(design, groups)
+    soc0 = jnp.where(jnp.isnan(soc0), model.default_soc(design), soc0).astype(dtype)
+    s0 = model.initial_state(pp, groups, soc0, v0, dtype)
+    e0 = model.stored_energy(pp, s0, groups)
+    soc_a, p_a, avail_a, oil_a = model.summary(pp, s0)
     targets = jnp.asarray(scen.targets_mps if scen.targets_mps else (0.0,), dtype)
     preview = design.driver.preview_s
     use_pedal = jnp.asarray(scen.use_pedal, dtype)
@@ -104,12 +110,12 @@ def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, bloc
                               v_ref_ahead=_interp_trace(trace, t_end + preview, scen.trace_dt),
                               pedal=pedal, use_pedal=use_pedal, steer=zero)
 
-    en_struct, log_struct = jax.eval_shape(lambda s: tr.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
+    en_struct, log_struct = jax.eval_shape(lambda s: model.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
 
     def inner(carry, _):
         s, k, sums, mon, _log = carry
         v_before = s.vehicle.vx
-        s, en, log = tr.step(pp, s, inputs(k), dt, groups)
+        s, en, log = model.step(pp, s, inputs(k), dt, groups)
         sums = jax.tree_util.tree_map(jnp.add, sums, en)
         t0 = k.astype(dtype) * dt
         v1 = s.vehicle.vx
@@ -117,7 +123,7 @@ def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, bloc
         crossed = (v_before < targets) & (v1 >= targets) & jnp.isinf(mon.t_cross)
         mon = _Monitor(t_cross=jnp.where(crossed, t0 + frac * dt, mon.t_cross),
                        p_acc_max=jnp.maximum(mon.p_acc_max, log.p_acc),
-                       soc_volume_min=jnp.minimum(mon.soc_volume_min, s.acc.oil_volume / pp.acc.oil_max),
+                       soc_volume_min=jnp.minimum(mon.soc_volume_min, model.summary(pp, s)[3]),
                        p_res_min=jnp.minimum(mon.p_res_min, log.p_res),
                        t_gas_min=jnp.minimum(mon.t_gas_min, log.t_gas), t_gas_max=jnp.maximum(mon.t_gas_max, log.t_gas),
                        v_min=jnp.minimum(mon.v_min, v1))
@@ -131,24 +137,21 @@ def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, bloc
         return (s, k, totals, mon), log
 
     big = jnp.asarray(jnp.inf, dtype)
-    mon0 = _Monitor(t_cross=jnp.full(targets.shape, jnp.inf, dtype), p_acc_max=obs0.pressure,
-                    soc_volume_min=s0.acc.oil_volume / pp.acc.oil_max, p_res_min=big, t_gas_min=big,
+    mon0 = _Monitor(t_cross=jnp.full(targets.shape, jnp.inf, dtype), p_acc_max=p_a,
+                    soc_volume_min=oil_a, p_res_min=big, t_gas_min=big,
                     t_gas_max=-big, v_min=jnp.asarray(v0, dtype))
     (s_end, _, totals, mon), logs = lax.scan(outer, (s0, jnp.int32(0), _zeros_like_struct(en_struct), mon0), None,
                                              length=n_blocks)
-    e_end = tr.stored_energy(pp, s_end, groups)
-    obs1 = tr.gas.observe(design.accumulator, pp.acc, s_end.acc)
-    lp = lambda st: tr.gas.GasState(pp.oil_total - st.acc.oil_volume, st.res_dtemp)
-    avail = lambda st: (tr.gas.available_energy(design.accumulator, pp.acc, st.acc)
-                        + tr.gas.available_energy(design.reservoir, pp.res, lp(st)))
-    e = design.engine
-    line_fuel = interp(e.line_fuel, design.power.p_threshold)
-    eta_engine = design.power.p_threshold / jnp.maximum(line_fuel * e.lhv, 1e-9)   # at P_thr on the min-BSFC line
+    e_end = model.stored_energy(pp, s_end, groups)
+    soc_b, p_b, avail_b, _ = model.summary(pp, s_end)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((s_end, totals))]))
-    out = dict(totals=totals, mon=mon, e0=e0, e_end=e_end, soc0=obs0.soc, soc1=obs1.soc, p0=obs0.pressure,
-               p1=obs1.pressure, d_avail=avail(s_end) - avail(s0), eta_engine=eta_engine, finite=finite, lhv=design.engine.lhv,
-               fuel_density=design.engine.fuel_density, p_max=design.accumulator.p_max,
-               p_lp_pre=design.reservoir.p_precharge, v0=jnp.asarray(v0, dtype))
+    hybrid = model is tr
+    out = dict(totals=totals, mon=mon, e0=e0, e_end=e_end, soc0=soc_a, soc1=soc_b, p0=p_a, p1=p_b,
+               d_avail=avail_b - avail_a, eta_engine=model.correction_efficiency(pp), finite=finite,
+               lhv=design.engine.lhv, fuel_density=design.engine.fuel_density,
+               p_max=design.accumulator.p_max if hybrid else jnp.asarray(jnp.inf, dtype),
+               p_lp_pre=design.reservoir.p_precharge if hybrid else jnp.asarray(0.0, dtype),
+               hybrid=jnp.asarray(1.0 if hybrid else 0.0), v0=jnp.asarray(v0, dtype))
     return out, logs
 
 
@@ -159,14 +162,18 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(f, tree)
 
 
-def _batched(designs) -> Design:
+def _batched(designs):
+    from .conventional import ConventionalDesign
+    if isinstance(designs, (list, tuple)) and designs and isinstance(designs[0], ConventionalDesign):
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *designs)
     if isinstance(designs, (list, tuple)):
         return stack_designs(designs)
-    if isinstance(designs, Design):
+    if isinstance(designs, (Design, ConventionalDesign)):
         if np.ndim(designs.vehicle.chassis.mass) == 0:
-            return stack_designs([designs])
+            return _batched([designs])
         return designs
-    raise TypeError(f"designs must be a Design, a stacked batch of Designs or a list of them, got {type(designs)}")
+    raise TypeError(f"designs must be a Design (or ConventionalDesign), a stacked batch of them or a list, "
+                    f"got {type(designs)}")
 
 
 def _block_steps(dt, log_every):
@@ -293,7 +300,7 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
     oob = ((mon.p_acc_max > 1.05 * out["p_max"]) | (mon.soc_volume_min < 0.0)
            | (mon.p_res_min < 0.98 * out["p_lp_pre"]) | (mon.t_gas_min < 150.0) | (mon.t_gas_max > 600.0)
            | (mon.v_min < -0.5))
-    flags = flags | np.where(oob, FLAGS["out_of_bounds"], 0)
+    flags = flags | np.where(oob & (out["hybrid"] > 0.5), FLAGS["out_of_bounds"], 0)
     nan = np.full(n, np.nan)
     if scen.kind == "cycle":
         speeds = np.asarray(logs.speed, np.float64)[:, blocks_per_s - 1::blocks_per_s]     # at t = 1, 2, ... s

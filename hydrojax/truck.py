@@ -109,6 +109,7 @@ class StepEnergy:
     heat_wall: jnp.ndarray = state("gas-to-wall heat, both vessels", "J")
     regen: jnp.ndarray = state("energy into the accumulator from pumping wheel P/Ms (their hydraulic output)", "J")
     mismatch: jnp.ndarray = state("shaft-power timing of the explicit machine flows (mid-step vs start speed)", "J")
+    driveline_loss: jnp.ndarray = state("torque converter and lock-up clutch losses (conventional baseline)", "J")
     starts: jnp.ndarray = state("engine starts this step", "-")
     engine_on_time: jnp.ndarray = state("time with the engine on", "s")
     distance: jnp.ndarray = state("distance travelled", "m")
@@ -137,6 +138,7 @@ class StepLog:
     lateral_velocity: jnp.ndarray = state("Vy (0 on the straight step)", "m/s")
     x: jnp.ndarray = state("ground position X", "m")
     y: jnp.ndarray = state("ground position Y", "m")
+    gear: jnp.ndarray = state("gear (conventional baseline; 0 for the hybrid)", "-")
 
 
 def _arr(t, dtype):
@@ -181,6 +183,27 @@ def initial_state(pp: Prepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32)
     return TruckState(vehicle=vs, x_pm=jnp.zeros((n,), dtype), x_pump=z, engine=eng.init_state(d.engine, dtype=dtype),
                       acc=acc, res_dtemp=z, driver=driver_init(dtype), pm=pm_init(soc0, d.power, dtype),
                       q_pm=jnp.zeros((n,), dtype), q_pump=z)
+
+
+def summary(pp: Prepared, s: TruckState):
+    """(SOC, HP pressure, energy available from both vessels against the wall, HP oil fraction of SOC 1)."""
+    d = pp.design
+    acc = gas.observe(d.accumulator, pp.acc, s.acc)
+    lp = gas.GasState(oil_volume=pp.oil_total - s.acc.oil_volume, dtemp=s.res_dtemp)
+    avail = gas.available_energy(d.accumulator, pp.acc, s.acc) + gas.available_energy(d.reservoir, pp.res, lp)
+    return acc.soc, acc.pressure, avail, s.acc.oil_volume / pp.acc.oil_max
+
+
+def correction_efficiency(pp: Prepared):
+    """Engine efficiency at the threshold power on its min-BSFC line (charge-sustaining correction)."""
+    from .tables import interp
+    d = pp.design
+    fuel = interp(d.engine.line_fuel, d.power.p_threshold)
+    return d.power.p_threshold / jnp.maximum(fuel * d.engine.lhv, 1e-9)
+
+
+def default_soc(design):
+    return design.power.soc_high
 
 
 def stored_energy(pp: Prepared, s: TruckState, groups: Groups):
@@ -322,13 +345,14 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
         pm_loss=jnp.sum(mult * loss_w) * dt, line_loss=line * dt, relief_loss=p_relief * dt,
         gear_loss=vo.p_gear_loss * dt, brake=vo.p_brake * dt, tyre_slip=vo.p_slip * dt, rolling=vo.p_rolling * dt,
         aero=vo.p_aero * dt, grade=vo.p_grade * dt, heat_wall=acc_out.heat_to_wall + res_out.heat_to_wall,
-        regen=regen_e, mismatch=mismatch, starts=started, engine_on_time=on * dt, distance=vs.x - s.vehicle.x)
+        regen=regen_e, mismatch=mismatch, starts=started, engine_on_time=on * dt, distance=vs.x - s.vehicle.x,
+        driveline_loss=jnp.zeros_like(fuel))
     log = StepLog(
         speed=vs.vx, soc=acc_out.soc, soc_pressure=acc_out.soc_pressure, p_acc=acc_out.pressure,
         p_res=res_out.pressure, t_gas=acc_out.temperature, engine_on=on, engine_speed=es.omega,
         engine_torque=torque_brake, engine_power=torque_brake * omega_e_mid, engine_power_cmd=p_cmd * on,
         acc_power=-q_out * acc.pressure, pedal=pedal, pm_torque=t_pm, x_pm=x_pm, brake_torque=vo.t_brake,
-        yaw_rate=yaw, lateral_velocity=vy, x=xg, y=yg)
+        yaw_rate=yaw, lateral_velocity=vy, x=xg, y=yg, gear=jnp.zeros_like(v))
     new = TruckState(vehicle=vs, x_pm=x_pm, x_pump=x_pump, engine=es, acc=acc_new, res_dtemp=res_new.dtemp,
                      driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p)
     return new, en, log

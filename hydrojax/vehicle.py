@@ -161,6 +161,9 @@ class StraightState:
 class StraightInputs:
     t_pm: jnp.ndarray = state("P/M shaft torque per wheel (2,): front, rear", "N m")
     brake: jnp.ndarray = state("brake torque command per wheel (2,): front, rear", "N m")
+    damping: jnp.ndarray = dataclasses.field(default=None, metadata=dict(
+        kind="state", unit="N m s/rad", doc="optional -d(wheel torque)/d(omega) of the driveline per wheel (2,), "
+        "taken implicitly; the applied torque is t_gear - damping*d_omega (stiff drivelines, e.g. a converter)"))
 
 
 # ---------------------------------------------------------------------------------------------------- parameters
@@ -288,7 +291,7 @@ def _lateral(dt, m, izz, cd, vx, r, alpha, vy_w, v_ref, fy_t, cos_d, sin_d, fy_s
 
 
 def _longitudinal(pv: PreparedVehicle, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_dkappa, kappa, t_gear, cap, drot,
-                  f_other, mult):
+                  f_other, mult, damping=0.0):
     """Linearly implicit wheel + body-x solve with the implicit stick (module docstring, step 4).
 
     Unknown: the body speed change u = dVx. Given u every wheel resolves on its own: its torque-to-stop
@@ -313,7 +316,7 @@ def _longitudinal(pv: PreparedVehicle, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_
     a = k * big_r / v_ref                                   # dFx/domega >= 0
     b = k * jnp.minimum(-(1.0 + kappa * vx_w / v_ref) / v_ref, 0.0) * cos_d   # dFx/dVx <= 0
     beta = -big_r * b                                       # d t_need / du >= 0
-    j_eff = jw + dt * big_r * a
+    j_eff = jw + dt * big_r * a + dt * damping             # damping: the driveline's -dT_gear/domega, implicit
     f0 = t_gear - big_r * fx_t                              # wheel torque before the resistive torque
     t0 = f0 + j_eff * omega / dt                            # torque that stops the wheel this step at u = 0
     free_gain = jw / j_eff                                  # dFx*/dVx of a free wheel is b * I_w / I_eff
@@ -455,14 +458,16 @@ def vehicle_step_straight(params, state: StraightState, inputs: StraightInputs, 
     f_grade = ch.grade_force(cd)
     one = jnp.ones_like(vx_w)
     v_ref = jnp.sqrt(vx_w * vx_w + tp.v_eps * tp.v_eps)
+    damp = 0.0 if inputs.damping is None else inputs.damping
     du, d_omega, fx, t_res = _longitudinal(pv, dt, omega, vx_w, v_ref, one, tf.fx, tf.dfx_dkappa, kappa, t_gear,
-                                           cap_b + cap_rr, 0.0, -f_aero - f_grade, 2.0)
+                                           cap_b + cap_rr, 0.0, -f_aero - f_grade, 2.0, damp)
+    t_gear = t_gear - damp * d_omega
     sum_fx = 2.0 * jnp.sum(fx) - f_aero - f_grade
     vx_n = vx + du
     vxm = 0.5 * (vx + vx_n)
     om = omega + 0.5 * d_omega
     t_brake, t_rr = wh.split_resistive(t_res, cap_b, cap_rr)
-    g_tpm = wp.gear_ratio * inputs.t_pm
+    g_tpm = wp.gear_ratio * inputs.t_pm - damp * d_omega
     ax = sum_fx / p.chassis.mass
     z = jnp.zeros_like(vx)
     out = VehicleOutputs(
