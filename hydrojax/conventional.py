@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from . import vehicle as veh
 from .components import engine as eng
 from .components import transmission as tm
-from .control.driver import DriverParams, DriverState, driver_init, driver_step
+from .control.driver import DriverParams, DriverState, driver_init, driver_pedal, road_load
 from .params import param, pytree_dataclass, state, static
 from .truck import STRAIGHT, StepEnergy, StepLog, TruckInputs
 
@@ -138,16 +138,8 @@ def step(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt, groups):
     w_t = ratio * w_rear
     t_wot = eng.wot_torque(e, s.engine_omega)
     t_axle_max = jnp.maximum(t_wot * t.torque_ratio_stall * ratio * t.efficiency, 1.0)
-    f_resist = (0.5 * p_v.chassis.rho_air * p_v.chassis.cda * v * jnp.abs(v)
-                + p_v.chassis.rolling_resistance * mass * g * jnp.tanh(v / 0.5))
-    drv, a_dem = driver_step(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, jnp.zeros((), bool), dt)
-    t_dem = (pp.m_eff * a_dem + f_resist) * radius
-    t_brake_ref = mass * g * radius
-    pedal_drv = jnp.where(t_dem >= 0.0, t_dem / t_axle_max, t_dem / t_brake_ref)
-    err = u.v_ref - v
-    winding = ((pedal_drv > 1.0) & (err > 0.0)) | ((pedal_drv < -1.0) & (err < 0.0))
-    drv = jax.tree_util.tree_map(lambda a, b: jnp.where(winding | (u.use_pedal > 0.5), a, b), s.driver, drv)
-    pedal = jnp.where(u.use_pedal > 0.5, u.pedal, jnp.clip(pedal_drv, -1.0, 1.0))
+    drv, pedal = driver_pedal(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, u.pedal, u.use_pedal, pp.m_eff,
+                              road_load(p_v.chassis, v), t_axle_max, mass * g * radius, radius, dt)
     throttle = jnp.maximum(pedal, 0.0)
 
     # shift schedule and lock-up
@@ -181,7 +173,7 @@ def step(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt, groups):
     t_in = jnp.where(locked, t_net, t_turb)
     t_axle = tm.gearbox_torque(t, t_in, w_rear, ratio)
     damping = jnp.where(locked, c_lock, c_conv)
-    brake_total = jnp.maximum(-pedal, 0.0) * t_brake_ref
+    brake_total = jnp.maximum(-pedal, 0.0) * mass * g * radius            # pedal -1: 1 g
     split = d.extras.brake_split_front
     brake = brake_total * jnp.stack([split, 1.0 - split]) / 2.0          # per wheel (two per axle)
     z2 = jnp.zeros_like(t_axle)

@@ -19,7 +19,6 @@ engine kinetic energy) + every loss; the residual is reported, not forced to zer
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from . import vehicle as veh
@@ -28,7 +27,7 @@ from .components import gas_accumulator as gas
 from .components import line as ln
 from .components import pump_motor as pm
 from .control import allocation as alloc
-from .control.driver import DriverState, driver_init, driver_step
+from .control.driver import DriverState, driver_init, driver_pedal, road_load
 from .control.power_management import PMState, pm_init, pm_step
 from .design import Design, resolve
 from .numerics import smooth_step
@@ -241,19 +240,12 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     # --- driver: trace following or a prescribed pedal
     v = s.vehicle.vx
     omega_w = s.vehicle.omega
-    f_resist = (0.5 * p_v.chassis.rho_air * p_v.chassis.cda * v * jnp.abs(v)
-                + p_v.chassis.rolling_resistance * mass * g * jnp.tanh(v / 0.5))
     t_pm_full = pp.wheel_pm.d * jnp.maximum(dp_w, 0.0)                        # x = 1 ideal P/M torque
     drive_fade = smooth_step(acc.soc, 0.0, d.allocation.drive_soc_fade)       # the accumulator never runs dry
     t_drive_max = jnp.sum(mult * driven * gear * eta_g * t_pm_full) * drive_fade
     t_brake_ref = mass * g * radius                                           # pedal -1: 1 g of braking
-    drv_state, a_dem = driver_step(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, jnp.zeros((), bool), dt)
-    t_dem = (pp.m_eff * a_dem + f_resist) * radius
-    pedal_drv = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
-    err = u.v_ref - v
-    winding = ((pedal_drv > 1.0) & (err > 0.0)) | ((pedal_drv < -1.0) & (err < 0.0))    # anti-windup
-    drv_state = _where_tree(winding | (u.use_pedal > 0.5), s.driver, drv_state)
-    pedal = jnp.where(u.use_pedal > 0.5, u.pedal, jnp.clip(pedal_drv, -1.0, 1.0))
+    drv_state, pedal = driver_pedal(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, u.pedal, u.use_pedal, pp.m_eff,
+                                    road_load(p_v.chassis, v), t_drive_max, t_brake_ref, radius, dt)
     t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
 
     # --- allocation and hydraulic-first braking
@@ -384,6 +376,3 @@ def _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_p
     return jnp.stack(cands)[best], jnp.stack(masks)[best]
 
 
-def _where_tree(cond, a, b):
-    """Elementwise ``where(cond, a, b)`` over two pytrees of the same structure."""
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass
 
-__all__ = ["DriverParams", "DriverState", "driver_init", "driver_step"]
+__all__ = ["DriverParams", "DriverState", "driver_init", "driver_step", "driver_pedal", "road_load"]
 
 
 @pytree_dataclass
@@ -30,15 +30,35 @@ def driver_init(dtype=jnp.float32) -> DriverState:
     return DriverState(integral=jnp.zeros((), dtype))
 
 
-def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, saturated, dt):
-    """One driver update. ``saturated`` (bool) freezes the integrator while the pedal is at a stop (anti-windup).
-
-    Returns ``(new_state, a_dem)`` with ``a_dem`` the demanded acceleration in m/s^2.
-    """
+def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, dt):
+    """One driver update: ``(new_state, a_dem)`` with ``a_dem`` the demanded acceleration in m/s^2."""
     tp = jnp.maximum(p.preview_s, 1e-3)
     a_ff = (v_ref_ahead - v_ref_now) / tp
     err = v_ref_now - v
     a_dem = a_ff + p.kp * err + p.ki * s.integral
-    grow = jnp.where(saturated & (jnp.sign(err) == jnp.sign(a_dem)), 0.0, err)
-    integral = jnp.clip(s.integral + grow * dt, -p.integral_limit, p.integral_limit)
+    integral = jnp.clip(s.integral + err * dt, -p.integral_limit, p.integral_limit)
     return DriverState(integral=integral), a_dem
+
+
+def road_load(chassis, v):
+    """The driver's estimate of the resisting force at speed v (N): aero drag plus rolling resistance."""
+    return (0.5 * chassis.rho_air * chassis.cda * v * jnp.abs(v)
+            + chassis.rolling_resistance * chassis.mass * chassis.g * jnp.tanh(v / 0.5))
+
+
+def driver_pedal(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, pedal_cmd, use_pedal, m_eff, f_resist,
+                 t_drive_max, t_brake_ref, radius, dt):
+    """The pedal in [-1, 1] and the new driver state.
+
+    The demanded acceleration becomes a wheel-torque demand with the truck's own effective mass and road load; the
+    pedal is its fraction of what the drive can give now (``t_drive_max``, N m at the wheels) or, braking, of
+    ``t_brake_ref``. Where ``use_pedal`` > 0.5 the prescribed ``pedal_cmd`` drives and the driver is frozen. The
+    integrator is held while the pedal is at a stop and the error would wind it further (anti-windup).
+    """
+    new, a_dem = driver_step(p, s, v, v_ref_now, v_ref_ahead, dt)
+    t_dem = (m_eff * a_dem + f_resist) * radius
+    pedal = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
+    err = v_ref_now - v
+    hold = ((pedal > 1.0) & (err > 0.0)) | ((pedal < -1.0) & (err < 0.0)) | (use_pedal > 0.5)
+    new = DriverState(integral=jnp.where(hold, s.integral, new.integral))
+    return new, jnp.where(use_pedal > 0.5, pedal_cmd, jnp.clip(pedal, -1.0, 1.0))
