@@ -11,6 +11,7 @@ Derived defaults (yaw inertia, tyre nominal load, reservoir volume, P/M rated sp
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -97,6 +98,11 @@ class Design:
 
 
 def paper_design(layout: str = "4WD", loss_set: str = "pourmovahed_uw") -> Design:
+    return _paper_design(layout, loss_set)     # designs are immutable: build each variant once
+
+
+@functools.lru_cache(maxsize=None)
+def _paper_design(layout: str, loss_set: str) -> Design:
     """The paper's truck (SPEC §6), resolved. ``layout``: 4WD (four 55 cc P/Ms), FWD (two front 55 cc P/Ms, the
     paper's 2-motor truck) or FWD-110 (two front 110 cc P/Ms: the same total displacement). ``loss_set``: the P/M loss
     coefficients, ``pourmovahed_uw`` (default) or ``manufacturer``, used by both the wheel P/Ms and the engine pump."""
@@ -114,9 +120,12 @@ def paper_design(layout: str = "4WD", loss_set: str = "pourmovahed_uw") -> Desig
 
 # ------------------------------------------------------------------------------------------------ derived defaults
 
+_gas_prepare = jax.jit(gas.prepare)     # eager calls would re-trace its Newton loop every time
+
+
 def hp_oil_swing(design: Design):
     """Oil volume the HP accumulator takes between pre-charge and SOC 1 (isothermal at max pressure), m^3."""
-    return gas.prepare(design.accumulator).oil_max
+    return _gas_prepare(design.accumulator).oil_max
 
 
 def derived_reservoir_volume(design: Design):

@@ -1,0 +1,352 @@
+"""Sweep configuration: TOML schema, validation with messages that name the key, and design generation.
+
+Schema (README "Sweep configs" has an example)::
+
+    name = "paper"                     # required; output folder reports/sweeps/<name>/ unless --out
+    include = ["gains.toml"]           # optional TOML files whose [base] tables merge into base (paths relative to
+                                       # this file; later files and this file's own [base] win)
+    [base]                             # overrides of the paper design by dotted path, SI units as docs/parameters.md
+    "accumulator.p_max" = 40e6
+    layout = "4WD"                     # categorical base choices: layout (4WD | FWD | FWD-110), loss_set
+    [data]                             # optional user data files
+    engine_map = "my_map.csv"          # speed_rpm,torque_nm,fuel_gps grid; engine_wot = "wot.csv"
+    [variations]
+    method = "lhs"                     # lhs | random | grid (grid: only explicit lists)
+    samples = 1024                     # continuous samples (lhs/random)
+    seed = 0
+    [variations.ranges]                # continuous ranges [lo, hi] by dotted path
+    "wheel_pm.displacement" = [40e-6, 80e-6]
+    [variations.grid]                  # explicit lists, crossed with the samples
+    "power.soc_high" = [0.35, 0.45]
+    [variations.choices]               # categorical lists, crossed with everything
+    layout = ["4WD", "FWD-110"]
+    [scenarios]
+    cycles = ["udds", "hwfet"]         # shipped names or CSV paths (relative to this file)
+    acceleration = true                # 0-30 / 0-60 run
+    [[objectives]]                     # metric names <scenario>.<metric>; combined.* = 55/45 harmonic of udds, hwfet
+    metric = "combined.mpg_label"
+    sense = "max"
+    [[constraints]]
+    metric = "udds.trace_ok"
+    op = "=="                          # == != < <= > >=
+    value = true
+    [run]
+    chunk = 256                        # designs per compiled chunk (the last is padded)
+    dt = 0.01
+    dtype = "float32"
+    color_by = "wheel_pm.displacement"
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "CATEGORICAL", "METRIC_SCENARIOS"]
+
+CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer")}
+TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run"}
+VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
+SCEN_KEYS = {"cycles", "acceleration"}
+RUN_KEYS = {"chunk", "dt", "dtype", "color_by"}
+DATA_KEYS = {"engine_map", "engine_wot"}
+OPS = ("==", "!=", "<", "<=", ">", ">=")
+METRIC_SCENARIOS = ("combined",)
+
+
+class ConfigError(ValueError):
+    """A config that cannot run; the message names the key, the value and what was expected."""
+
+
+@dataclass
+class SweepConfig:
+    name: str
+    path: str
+    base: dict
+    data: dict
+    method: str
+    samples: int
+    seed: int
+    ranges: dict
+    grid: dict
+    choices: dict
+    cycles: list
+    acceleration: bool
+    objectives: list
+    constraints: list
+    chunk: int = 256
+    dt: float = 0.01
+    dtype: str = "float32"
+    color_by: str | None = None
+    raw: dict = field(default_factory=dict)
+
+    @property
+    def varied(self) -> list[str]:
+        return list(self.ranges) + list(self.grid) + list(self.choices)
+
+    @property
+    def scenario_names(self) -> list[str]:
+        names = [_cycle_name(c) for c in self.cycles]
+        return names + (["accel"] if self.acceleration else [])
+
+    def count(self) -> int:
+        n = self.samples if self.ranges else 1
+        for v in list(self.grid.values()) + list(self.choices.values()):
+            n *= len(v)
+        return n
+
+
+def _cycle_name(c: str) -> str:
+    from ..cycles import SHIPPED_CYCLES
+    return c.lower() if c.lower() in SHIPPED_CYCLES else os.path.splitext(os.path.basename(c))[0]
+
+
+def _fail(msg):
+    raise ConfigError(msg)
+
+
+def _read_toml(path: str, what: str) -> dict:
+    if not os.path.isfile(path):
+        _fail(f"{what}: no such file {path!r}")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        _fail(f"{what} {path!r} is not valid TOML: {e}")
+
+
+def _table(cfg, key, allowed=None, where=""):
+    value = cfg.get(key, {})
+    if not isinstance(value, dict):
+        _fail(f"{where}{key}: expected a table, got {type(value).__name__}")
+    if allowed is not None:
+        for k in value:
+            if k not in allowed:
+                _fail(f"{where}{key}.{k}: unknown key (expected one of {', '.join(sorted(allowed))})")
+    return value
+
+
+def _number(value, key):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(f"{key} = {value!r}: expected a number")
+    if not math.isfinite(float(value)):
+        _fail(f"{key} = {value!r}: expected a finite number")
+    return float(value)
+
+
+def load_config(path: str) -> SweepConfig:
+    """Read and validate a sweep config (no simulation, nothing written). Raises ConfigError."""
+    from ..design import parameters
+    cfg = _read_toml(path, "config")
+    here = os.path.dirname(os.path.abspath(path))
+    for k in cfg:
+        if k not in TOP_KEYS:
+            _fail(f"{k}: unknown top-level key (expected one of {', '.join(sorted(TOP_KEYS))})")
+    name = cfg.get("name")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
+        _fail(f"name = {name!r}: expected a non-empty string without slashes")
+    table = parameters().set_index("path")
+
+    base = {}
+    includes = cfg.get("include", [])
+    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
+        _fail(f"include = {includes!r}: expected a list of TOML file paths")
+    for inc in includes:
+        inc_path = inc if os.path.isabs(inc) else os.path.join(here, inc)
+        inc_cfg = _read_toml(inc_path, f"include {inc!r}")
+        base.update(_table(inc_cfg, "base", where=f"include {inc!r}: "))
+    base.update(_table(cfg, "base"))
+    for key, value in base.items():
+        _check_value(key, value, table, "base")
+
+    data = _table(cfg, "data", DATA_KEYS)
+    for key, value in data.items():
+        if not isinstance(value, str):
+            _fail(f"data.{key} = {value!r}: expected a file path")
+        p = value if os.path.isabs(value) else os.path.join(here, value)
+        if not os.path.isfile(p):
+            _fail(f"data.{key} = {value!r}: no such file ({p})")
+        data[key] = p
+    if data:
+        _check_data(data)
+
+    var = _table(cfg, "variations", VAR_KEYS)
+    method = var.get("method", "lhs")
+    if method not in ("lhs", "random", "grid"):
+        _fail(f"variations.method = {method!r}: expected 'lhs', 'random' or 'grid'")
+    samples = var.get("samples", 1)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        _fail(f"variations.samples = {samples!r}: expected a positive integer")
+    seed = var.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        _fail(f"variations.seed = {seed!r}: expected an integer")
+    ranges = _table(var, "ranges", where="variations.")
+    grid = _table(var, "grid", where="variations.")
+    choices = _table(var, "choices", where="variations.")
+    if method == "grid" and ranges:
+        _fail("variations.ranges: method 'grid' takes explicit lists only (use variations.grid)")
+    for key, r in ranges.items():
+        k = f"variations.ranges.{key!r}"
+        if key in CATEGORICAL or key not in table.index:
+            _fail(f"{k}: unknown parameter path (see docs/parameters.md)")
+        if not isinstance(r, list) or len(r) != 2:
+            _fail(f"{k} = {r!r}: expected [lo, hi]")
+        lo, hi = _number(r[0], k), _number(r[1], k)
+        if not lo < hi:
+            _fail(f"{k} = {r!r}: expected lo < hi")
+        row = table.loc[key]
+        if lo < row["min"] or hi > row["max"]:
+            _fail(f"{k} = {r!r}: outside the physical range [{row['min']:g}, {row['max']:g}] {row['unit']}")
+        ranges[key] = (lo, hi)
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            _fail(f"variations.grid.{key!r} = {values!r}: expected a non-empty list")
+        for v in values:
+            _check_value(key, v, table, "variations.grid")
+    for key, values in choices.items():
+        if key not in CATEGORICAL:
+            _fail(f"variations.choices.{key!r}: unknown choice (expected one of {', '.join(CATEGORICAL)})")
+        if not isinstance(values, list) or not values:
+            _fail(f"variations.choices.{key!r} = {values!r}: expected a non-empty list")
+        for v in values:
+            if v not in CATEGORICAL[key]:
+                _fail(f"variations.choices.{key!r}: {v!r} is not one of {', '.join(CATEGORICAL[key])}")
+    overlap = (set(ranges) & set(grid)) | (set(ranges) & set(choices)) | (set(grid) & set(choices))
+    if overlap:
+        _fail(f"variations: {', '.join(sorted(overlap))} varied twice")
+
+    scen = _table(cfg, "scenarios", SCEN_KEYS)
+    cycles = scen.get("cycles", ["udds", "hwfet"])
+    if not isinstance(cycles, list) or not all(isinstance(c, str) for c in cycles):
+        _fail(f"scenarios.cycles = {cycles!r}: expected a list of cycle names or CSV paths")
+    from ..cycles import SHIPPED_CYCLES, CycleError, load_cycle
+    resolved = []
+    for c in cycles:
+        c2 = c if c.lower() in SHIPPED_CYCLES or os.path.isabs(c) else os.path.join(here, c)
+        try:
+            load_cycle(c2)
+        except CycleError as e:
+            _fail(f"scenarios.cycles: {e}")
+        resolved.append(c2)
+    acceleration = scen.get("acceleration", True)
+    if not isinstance(acceleration, bool):
+        _fail(f"scenarios.acceleration = {acceleration!r}: expected true or false")
+    if not resolved and not acceleration:
+        _fail("scenarios: no scenario to run (empty cycles and acceleration = false)")
+
+    scen_names = [_cycle_name(c) for c in resolved] + (["accel"] if acceleration else [])
+    objectives = cfg.get("objectives", [{"metric": "combined.mpg_label", "sense": "max"},
+                                        {"metric": "accel.t_0_60_s", "sense": "min"}])
+    if not isinstance(objectives, list) or not objectives:
+        _fail("objectives: expected a non-empty list of {metric, sense} tables")
+    for i, o in enumerate(objectives):
+        if not isinstance(o, dict) or set(o) != {"metric", "sense"}:
+            _fail(f"objectives[{i}] = {o!r}: expected a table with exactly metric and sense")
+        _check_metric(o["metric"], scen_names, f"objectives[{i}].metric")
+        if o["sense"] not in ("max", "min"):
+            _fail(f"objectives[{i}].sense = {o['sense']!r}: expected 'max' or 'min'")
+    constraints = cfg.get("constraints", [])
+    if not isinstance(constraints, list):
+        _fail("constraints: expected a list of {metric, op, value} tables")
+    for i, c in enumerate(constraints):
+        if not isinstance(c, dict) or set(c) != {"metric", "op", "value"}:
+            _fail(f"constraints[{i}] = {c!r}: expected a table with exactly metric, op and value")
+        _check_metric(c["metric"], scen_names, f"constraints[{i}].metric")
+        if c["op"] not in OPS:
+            _fail(f"constraints[{i}].op = {c['op']!r}: expected one of {' '.join(OPS)}")
+        if not isinstance(c["value"], (bool, int, float)):
+            _fail(f"constraints[{i}].value = {c['value']!r}: expected a number or a boolean")
+
+    run = _table(cfg, "run", RUN_KEYS)
+    chunk = run.get("chunk", 256)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        _fail(f"run.chunk = {chunk!r}: expected a positive integer")
+    dt = _number(run.get("dt", 0.01), "run.dt")
+    if not 0.0 < dt <= 0.05 or abs(round(1.0 / dt) * dt - 1.0) > 1e-9:
+        _fail(f"run.dt = {dt!r}: expected a step in (0, 0.05] s that divides one second")
+    dtype = run.get("dtype", "float32")
+    if dtype not in ("float32", "float64"):
+        _fail(f"run.dtype = {dtype!r}: expected 'float32' or 'float64'")
+    color_by = run.get("color_by")
+    varied = list(ranges) + list(grid) + list(choices)
+    if color_by is not None and color_by not in varied:
+        _fail(f"run.color_by = {color_by!r}: expected one of the varied inputs ({', '.join(varied) or 'none'})")
+    if color_by is None and varied:
+        color_by = varied[0]
+
+    sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
+                     seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
+                     acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk, dt=dt,
+                     dtype=dtype, color_by=color_by, raw=cfg)
+    return sc
+
+
+def _check_value(key, value, table, where):
+    if key in CATEGORICAL:
+        if value not in CATEGORICAL[key]:
+            _fail(f"{where}.{key} = {value!r}: expected one of {', '.join(CATEGORICAL[key])}")
+        return
+    if key not in table.index:
+        _fail(f"{where}.{key!r}: unknown parameter path (see docs/parameters.md)")
+    v = _number(value, f"{where}.{key!r}")
+    row = table.loc[key]
+    if not row["min"] <= v <= row["max"]:
+        _fail(f"{where}.{key!r} = {v:g} {row['unit']}: outside the physical range [{row['min']:g}, {row['max']:g}]")
+
+
+def _check_metric(metric, scen_names, key):
+    from ..simulate import METRICS
+    if not isinstance(metric, str) or metric.count(".") != 1:
+        _fail(f"{key} = {metric!r}: expected '<scenario>.<metric>'")
+    scen, name = metric.split(".")
+    allowed = set(scen_names) | (set(METRIC_SCENARIOS) if {"udds", "hwfet"} <= set(scen_names) else set())
+    if scen not in allowed:
+        _fail(f"{key} = {metric!r}: scenario {scen!r} is not run (run: {', '.join(sorted(allowed))})")
+    valid = {"mpg_raw", "mpg_label"} if scen == "combined" else set(METRICS)
+    if name not in valid:
+        _fail(f"{key} = {metric!r}: unknown metric {name!r} (expected one of {', '.join(sorted(valid))})")
+
+
+def _check_data(data):
+    from ..components import engine as eng
+    try:
+        if "engine_map" in data:
+            eng.load_map_csv(data["engine_map"])
+        if "engine_wot" in data:
+            eng.load_wot_csv(data["engine_wot"])
+    except (ValueError, OSError) as e:
+        _fail(f"data: {e}")
+
+
+def _lhs(n, k, rng):
+    """Latin hypercube on [0, 1)^k: one sample per stratum per dimension, strata shuffled independently."""
+    u = (np.arange(n)[:, None] + rng.random((n, k))) / n
+    for j in range(k):
+        u[:, j] = u[rng.permutation(n), j]
+    return u
+
+
+def generate(cfg: SweepConfig) -> list[dict]:
+    """The list of variation dicts, one per design (dotted path or choice -> value), deterministic for a seed."""
+    rng = np.random.default_rng(cfg.seed)
+    cont = []
+    if cfg.ranges:
+        keys = list(cfg.ranges)
+        u = _lhs(cfg.samples, len(keys), rng) if cfg.method == "lhs" else rng.random((cfg.samples, len(keys)))
+        for row in u:
+            cont.append({k: cfg.ranges[k][0] + float(x) * (cfg.ranges[k][1] - cfg.ranges[k][0])
+                         for k, x in zip(keys, row)})
+    else:
+        cont = [{}]
+    discrete_keys = list(cfg.grid) + list(cfg.choices)
+    discrete_vals = [cfg.grid[k] for k in cfg.grid] + [cfg.choices[k] for k in cfg.choices]
+    out = []
+    for combo in itertools.product(*discrete_vals) if discrete_keys else [()]:
+        d = dict(zip(discrete_keys, combo))
+        for c in cont:
+            out.append({**c, **d})
+    return out

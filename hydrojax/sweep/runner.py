@@ -1,0 +1,236 @@
+"""Sweep execution: designs from a config, fixed-size chunks (the last padded with copies of a valid design and
+masked), one compiled program per scenario and chunk shape, results written atomically per chunk so an interrupted
+sweep keeps what it finished and ``--resume`` continues without recomputing."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+
+from .config import CATEGORICAL, SweepConfig, generate
+
+__all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "reference_rows"]
+
+CHUNK_DIR = "chunks"
+STATUS = ("ok", "could not follow", "diverged", "out of bounds", "invalid")
+
+
+def build_design(cfg: SweepConfig, variation: dict):
+    """The resolved design for one variation: the paper design of the chosen layout and loss set, the config's data
+    files and base overrides, then the variation; derived defaults follow their parents unless set explicitly."""
+    import hydrojax as hj
+    from ..components import engine as eng
+    from ..design import DERIVED, resolve
+    merged = {**cfg.base, **variation}
+    layout = merged.pop("layout", "4WD")
+    loss_set = merged.pop("loss_set", "pourmovahed_uw")
+    d = hj.paper_design(layout, loss_set)
+    if cfg.data:
+        d = d.replace(engine=eng.engine_params(cfg.data.get("engine_map"), cfg.data.get("engine_wot")))
+    unset = {p: None for p in DERIVED if p not in merged}
+    if layout == "FWD-110" and "wheel_pm.displacement" not in merged:
+        merged["wheel_pm.displacement"] = float(d.wheel_pm.displacement)
+    return resolve(d.replace(**unset).replace(**{k: float(v) for k, v in merged.items()}))
+
+
+def _scenarios(cfg: SweepConfig):
+    import hydrojax as hj
+    out = [(name, hj.drive_cycle(c)) for name, c in zip(cfg.scenario_names, cfg.cycles)]
+    if cfg.acceleration:
+        out.append(("accel", hj.acceleration()))
+    return out
+
+
+def _status(per_scen: dict, i: int):
+    """(status, reason) of design i from its per-scenario flags."""
+    from ..simulate import FLAGS
+    reasons = []
+    worst = "ok"
+    for name, m in per_scen.items():
+        f = int(m["flags"][i])
+        if f & FLAGS["nan_inf"]:
+            return "diverged", f"{name}: NaN/Inf in the states or sums"
+        if f & FLAGS["out_of_bounds"]:
+            worst = "out of bounds"
+            reasons.append(f"{name}: left physical bounds (pressure, oil, temperature or speed)")
+        elif f & FLAGS["not_followed"] and worst == "ok":
+            worst = "could not follow"
+            reasons.append(f"{name}: {m['trace_s_outside'][i]:.0f} s outside the EPA band "
+                           f"(worst {m['trace_max_err_mph'][i]:.1f} mph)")
+        elif f & FLAGS["target_not_reached"] and worst == "ok":
+            worst = "could not follow"
+            reasons.append(f"{name}: 60 mph not reached")
+    return worst, "; ".join(reasons)
+
+
+def _combined(row: dict):
+    from ..metrics import combined
+    for m in ("mpg_label", "mpg_raw"):
+        u, h = row.get(f"udds.{m}"), row.get(f"hwfet.{m}")
+        if u is not None and h is not None:
+            row[f"combined.{m}"] = float(combined(u, h)) if u > 0 and h > 0 else float("nan")
+
+
+def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
+    """Simulate a list of designs (all valid) on every scenario; one row per design."""
+    import jax.numpy as jnp
+
+    import hydrojax as hj
+    dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
+    per_scen = {}
+    for name, sc in scenarios:
+        per_scen[name], _ = hj.simulate(sc, designs, dt=cfg.dt, dtype=dtype)
+    rows = []
+    for i, (did, kind, var) in enumerate(zip(ids, kinds, variations)):
+        row = {"design_id": did, "kind": kind}
+        row.update({k: var.get(k, "") for k in cfg.varied})
+        for name, m in per_scen.items():
+            for k, v in m.items():
+                row[f"{name}.{k}"] = v[i].item() if hasattr(v[i], "item") else v[i]
+        _combined(row)
+        row["status"], row["reason"] = _status(per_scen, i)
+        rows.append(row)
+    return rows
+
+
+def _write_atomic(path, text):
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _chunk_path(out_dir, k):
+    return os.path.join(out_dir, CHUNK_DIR, f"chunk_{k:05d}.csv")
+
+
+def reference_rows(cfg: SweepConfig):
+    """The paper design and the conventional truck, marked, outside the design count."""
+    from ..conventional import conventional_design
+    import hydrojax as hj
+    scen = _scenarios(cfg)
+    p = hj.paper_design()
+    own = {k: (CATEGORICAL[k][0] if k in CATEGORICAL else float(p.get(k))) for k in cfg.varied}   # its own inputs
+    paper = _simulate_rows(cfg, [p], ["paper"], ["paper"], [own], scen)
+    conv = _simulate_rows(cfg, [conventional_design()], ["conventional"], ["conventional"], [{}], scen)
+    return paper + conv
+
+
+def _progress(done, total, t0, chunk_i, n_chunks, stream):
+    el = time.perf_counter() - t0
+    rate = done / el if el > 0 else 0.0
+    eta = (total - done) / rate if rate > 0 else float("nan")
+    eta_s = "--:--" if not math.isfinite(eta) else f"{int(eta // 60):02d}:{int(eta % 60):02d}"
+    stream.write(f"\r[chunk {chunk_i}/{n_chunks}] {done}/{total} designs, {rate:.1f} designs/s, ETA {eta_s}   ")
+    stream.flush()
+
+
+def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_override=None):
+    """Run (or continue) a sweep into ``out_dir``. Finished chunks are never recomputed. Returns the results frame.
+
+    ``designs_override`` (tests): a function ``(index, design) -> design`` applied after building, e.g. to force a
+    design to diverge.
+    """
+    from ..design import check_rules
+    variations = generate(cfg)
+    n = len(variations)
+    os.makedirs(os.path.join(out_dir, CHUNK_DIR), exist_ok=True)
+    scenarios = _scenarios(cfg)
+    ref_path = os.path.join(out_dir, "references.csv")
+    t0 = time.perf_counter()
+    if not os.path.exists(ref_path):
+        _write_atomic(ref_path, pd.DataFrame(reference_rows(cfg)).to_csv(index=False))
+    n_chunks = math.ceil(n / cfg.chunk)
+    done_designs = 0
+    todo = [k for k in range(n_chunks) if not os.path.exists(_chunk_path(out_dir, k))]
+    done_designs = sum(min(cfg.chunk, n - k * cfg.chunk) for k in range(n_chunks) if k not in todo)
+    t_run = time.perf_counter()
+    simulated = 0
+    for ci, k in enumerate(todo):
+        lo, hi = k * cfg.chunk, min((k + 1) * cfg.chunk, n)
+        ids = [f"d{i:05d}" for i in range(lo, hi)]
+        var = variations[lo:hi]
+        designs = [build_design(cfg, v) for v in var]
+        if designs_override is not None:
+            designs = [designs_override(lo + j, d) for j, d in enumerate(designs)]
+        msgs = check_rules(designs)
+        valid = [j for j, m in enumerate(msgs) if not m]
+        rows = [None] * len(designs)
+        for j, m in enumerate(msgs):
+            if m:
+                row = {"design_id": ids[j], "kind": "design", **{c: var[j].get(c, "") for c in cfg.varied},
+                       "status": "invalid", "reason": "; ".join(m)}
+                rows[j] = row
+        if valid:
+            filler = designs[valid[0]]
+            sim_designs = [designs[j] if j in set(valid) else filler for j in range(len(designs))]
+            sim_designs += [filler] * (cfg.chunk - len(sim_designs))        # padded to the static chunk shape
+            sim_ids = ids + ["pad"] * (cfg.chunk - len(ids))
+            sim_var = var + [{}] * (cfg.chunk - len(var))
+            sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * cfg.chunk, sim_var, scenarios)
+            for j in valid:
+                rows[j] = sim_rows[j]
+            simulated += len(valid)
+        _write_atomic(_chunk_path(out_dir, k), pd.DataFrame(rows).to_csv(index=False))
+        done_designs += hi - lo
+        if progress is not None:
+            _progress(done_designs, n, t_run, ci + 1, len(todo), progress)
+        assemble(out_dir)
+    if progress is not None and todo:
+        progress.write("\n")
+    return assemble(out_dir), dict(elapsed_s=time.perf_counter() - t0, simulated=simulated, chunks=n_chunks)
+
+
+def assemble(out_dir: str) -> pd.DataFrame:
+    """results.csv from the finished chunk files (designs) and the references, written atomically."""
+    parts = [pd.read_csv(os.path.join(out_dir, "references.csv"))] if os.path.exists(
+        os.path.join(out_dir, "references.csv")) else []
+    chunk_dir = os.path.join(out_dir, CHUNK_DIR)
+    for name in sorted(os.listdir(chunk_dir)) if os.path.isdir(chunk_dir) else []:
+        if name.endswith(".csv"):
+            parts.append(pd.read_csv(os.path.join(chunk_dir, name), keep_default_na=True))
+    df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if len(df):
+        _write_atomic(os.path.join(out_dir, "results.csv"), df.to_csv(index=False))
+    return df
+
+
+def constraint_mask(df: pd.DataFrame, constraints) -> np.ndarray:
+    ok = np.ones(len(df), bool)
+    for c in constraints:
+        col = pd.to_numeric(df[c["metric"]].replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
+                            errors="coerce").to_numpy(float)
+        v = float(c["value"])
+        op = c["op"]
+        ok &= np.isfinite(col) & {"==": col == v, "!=": col != v, "<": col < v, "<=": col <= v, ">": col > v,
+                                  ">=": col >= v}[op]
+    return ok
+
+
+def used_categorical(cfg) -> list[str]:
+    return [k for k in cfg.varied if k in CATEGORICAL]
+
+
+def config_json(cfg: SweepConfig) -> dict:
+    """The resolved config (what ``show`` needs to rebuild a design), JSON-serialisable."""
+    return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
+                seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
+                choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
+                constraints=cfg.constraints, chunk=cfg.chunk, dt=cfg.dt, dtype=cfg.dtype, color_by=cfg.color_by)
+
+
+def config_from_json(d: dict) -> SweepConfig:
+    d = dict(d)
+    d["ranges"] = {k: tuple(v) for k, v in d["ranges"].items()}
+    return SweepConfig(**d)
+
+
+def dump_json(path, obj):
+    _write_atomic(path, json.dumps(obj, indent=1, sort_keys=True, default=str))

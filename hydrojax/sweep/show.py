@@ -1,0 +1,63 @@
+"""One design up close: re-run a design of a finished sweep and plot its time histories per scenario."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .config import generate
+from .runner import _scenarios, build_design
+
+__all__ = ["show_design"]
+
+
+def _design(cfg, design_id):
+    import hydrojax as hj
+    from ..conventional import conventional_design
+    if design_id == "paper":
+        return hj.paper_design()
+    if design_id == "conventional":
+        return conventional_design()
+    variations = generate(cfg)
+    if not (design_id.startswith("d") and design_id[1:].isdigit() and int(design_id[1:]) < len(variations)):
+        raise KeyError(f"design {design_id!r} is not in this sweep (d00000 ... d{len(variations) - 1:05d}, paper, "
+                       f"conventional)")
+    return build_design(cfg, variations[int(design_id[1:])])
+
+
+def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import hydrojax as hj
+    design = _design(cfg, design_id)
+    os.makedirs(out_dir, exist_ok=True)
+    files = []
+    for name, sc in _scenarios(cfg):
+        m, h = hj.simulate(sc, design, dt=cfg.dt, log_every=0.1)
+        t = h["time_s"]
+        fig, ax = plt.subplots(2, 2, figsize=(13, 8), sharex=True)
+        a = ax[0, 0]
+        a.plot(t, h["speed"][0] * 3.6, "k", lw=1, label="speed")
+        if sc.kind == "cycle":
+            a.plot(np.arange(len(sc.trace)), np.asarray(sc.trace) * 3.6, "0.6", lw=0.8, label="trace")
+        a.set_ylabel("speed (km/h)"); a.legend(); a.set_title(f"{design_id} on {name}: speed")
+        a = ax[0, 1]
+        a.plot(t, 100 * h["soc"][0], "b", lw=1, label="SOC (%)")
+        a.plot(t, h["p_acc"][0] / 1e6, "r", lw=0.8, label="HP pressure (MPa)")
+        a.legend(); a.set_title("accumulator")
+        a = ax[1, 0]
+        a.plot(t, h["engine_power"][0] / 1e3, "r", lw=1, label="engine")
+        a.plot(t, h["acc_power"][0] / 1e3, "b", lw=0.8, label="into accumulator")
+        a.set_ylabel("power (kW)"); a.set_xlabel("time (s)"); a.legend(); a.set_title("power")
+        a = ax[1, 1]
+        for j, lab in enumerate(("front", "rear")):
+            a.plot(t, h["pm_torque"][0][:, j], lw=0.8, label=f"{lab} P/M (per wheel)")
+        a.set_ylabel("torque (N m)"); a.set_xlabel("time (s)"); a.legend(); a.set_title("wheel torques")
+        fig.tight_layout()
+        path = os.path.join(out_dir, f"{name}.png")
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files

@@ -1,0 +1,44 @@
+"""``python -m hydrojax.bench`` on tiny settings: the files, their keys and sane values (never the timings)."""
+import json
+import math
+
+import hydrojax.bench as bench
+
+
+def test_bench_tiny(tmp_path, capsys):
+    out = tmp_path / "reports"
+    # batches 1 and 2 pad to the same shape on 2 CPU devices: one compile of the simulate program
+    argv = ["--batches", "1,2", "--duration", "2", "--out-dir", str(out), "--no-breakdown"]
+    assert bench.main(argv) == 0
+    assert "batch     1" in capsys.readouterr().out                      # progress per batch
+    records = json.loads((out / "bench.json").read_text())
+    assert [r["batch"] for r in records] == [1, 2]
+    for r in records:
+        assert tuple(r) == bench.KEYS
+        assert r["executor"] == "local" and r["cycle"] == "udds"
+        assert r["device"].startswith(("cpu x", "gpu x", "tpu x"))
+        assert r["dt_s"] == bench.sim.DEFAULT_DT
+        for k in ("design_s_per_s", "ns_per_design_step", "peak_rss_mb", "flops_per_step", "gflops"):
+            assert math.isfinite(r[k]) and r[k] > 0.0, k
+        assert r["compile_s"] >= 0.0
+        assert 1e3 < r["flops_per_step"] < 1e6                           # a truck step: thousands of flops
+        assert math.isclose(r["gflops"], r["flops_per_step"] / r["ns_per_design_step"], rel_tol=1e-9)
+        assert math.isclose(r["design_s_per_s"] * r["ns_per_design_step"], 2.0 / 200 * 1e9, rel_tol=1e-9)
+    md = (out / "bench.md").read_text()
+    assert "| " + " | ".join(bench.KEYS) + " |" in md
+    assert md.count("| local |") == 2 and "## Where the time goes" in md
+
+    # --append replaces the record with the same key and keeps the others; no temporary files are left
+    assert bench.main(["--batches", "2", "--duration", "2", "--out-dir", str(out), "--no-breakdown", "--append"]) == 0
+    again = json.loads((out / "bench.json").read_text())
+    assert [r["batch"] for r in again] == [1, 2] and again[0] == records[0]
+    assert sorted(p.name for p in out.iterdir()) == ["bench.json", "bench.md"]
+
+    # the where-the-time-goes section renders from a measured breakdown (fake numbers: nothing timed here)
+    run = dict(command="x", device=records[0]["device"], cycle="udds", sim_s=2.0, steps=200, dt=0.01,
+               extras={2: dict(transcendentals=70.0)}, keys={bench._key(r) for r in again}, breakdown_batch=2,
+               breakdown_steps=5, breakdown=[("vehicle step alone, straight (reduced) (bench_vehicle)", 1.0, 1),
+                                             ("truck step alone (truck.step in a bare scan)", 4.0, 1),
+                                             ("truck step alone, sharded", 2.5, 2)])
+    md = bench.report(again, run)
+    assert "| truck step alone, sharded | 2.5 | 2 | 5.0 |" in md and "whole simulate" in md and "GFLOP/s" in md

@@ -1,0 +1,201 @@
+"""The sweep command (issue #7): config errors, a small sweep end to end, resume after an interruption, a forced
+divergence, invalid designs, compile-once, show and dry-run. Short cycles (60 s excerpts) keep it fast."""
+import math
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hydrojax.cycles import load_cycle
+from hydrojax.simulate import TRACE_COUNT
+from hydrojax.sweep.__main__ import main
+from hydrojax.sweep.config import ConfigError, generate, load_config
+from hydrojax.sweep.runner import run_sweep
+
+BASE = """
+name = "t"
+[variations]
+method = "lhs"
+samples = 3
+seed = 3
+[variations.ranges]
+"accumulator.volume" = [0.06, 0.10]
+[variations.grid]
+"power.p_threshold" = [40e3, 50e3]
+[scenarios]
+cycles = ["{u}", "{h}"]
+acceleration = false
+[[objectives]]
+metric = "{un}.mpg_raw"
+sense = "max"
+[[objectives]]
+metric = "{un}.fuel_kg"
+sense = "min"
+[[constraints]]
+metric = "{un}.trace_ok"
+op = "=="
+value = true
+[run]
+chunk = 4
+dtype = "float32"
+"""
+
+
+@pytest.fixture(scope="module")
+def cycles(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cycles")
+    paths = []
+    for name in ("udds", "hwfet"):
+        _, t, v = load_cycle(name)
+        p = d / f"{name}60.csv"
+        lines = ["time_s,speed_mps"] + [f"{a:g},{b:.6f}" for a, b in zip(t[:61], v[:61])]
+        p.write_text("\n".join(lines) + "\n")
+        paths.append(str(p))
+    return paths
+
+
+def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
+    text = BASE.format(u=cycles[0], h=cycles[1], un="udds60") + extra
+    for k, v in subs.items():
+        text = text.replace(k, v)
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("name = \"t\"", "name = \"t\"\nbogus = 1"), "bogus: unknown top-level key"),
+    (("[variations]", "[base]\n\"accumulator.volum\" = 0.1\n[variations]"), "accumulator.volum"),
+    (("[variations]", "[base]\n\"accumulator.p_max\" = \"high\"\n[variations]"), "expected a number"),
+    (("[variations]", "[base]\n\"accumulator.p_max\" = 90e6\n[variations]"), "outside the physical range"),
+    (("[variations]", "[data]\nengine_map = \"nope.csv\"\n[variations]"), "data.engine_map"),
+    (("[variations]", "[base]\n\"accumulator.p_precharge\" = 35e6\n\"accumulator.p_max\" = 30e6\n[variations]"),
+     "no valid design"),
+    (("sense = \"min\"", "sense = \"down\""), "objectives[1].sense"),
+    (("metric = \"udds60.fuel_kg\"", "metric = \"udds60.fuel\""), "unknown metric"),
+    (("samples = 3", "samples = -3"), "variations.samples"),
+])
+def test_config_errors_name_the_key_exit_2_and_write_nothing(tmp_path, cycles, capsys, edit, message):
+    cfg = write_cfg(tmp_path, cycles, **{edit[0]: edit[1]})
+    out = tmp_path / "out"
+    assert main([cfg, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_engine_map_file_is_rejected(tmp_path, cycles, capsys):
+    bad = tmp_path / "map.csv"
+    bad.write_text("speed_rpm,torque_nm,fuel_gps\n1000,0,1\n1000,abc,2\n")
+    cfg = write_cfg(tmp_path, cycles, **{"[variations]": f"[data]\nengine_map = \"{bad}\"\n[variations]"})
+    assert main([cfg, "--out", str(tmp_path / "out")]) == 2
+    assert "data:" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+@pytest.fixture(scope="module")
+def clean_run(tmp_path_factory, cycles):
+    d = tmp_path_factory.mktemp("clean")
+    cfg = write_cfg(d, cycles)
+    before = TRACE_COUNT["n"]
+    assert main([cfg, "--out", str(d / "out"), "--cache", str(d / "cache")]) == 0
+    return cfg, d / "out", TRACE_COUNT["n"] - before
+
+
+def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
+    cfg, out, traces = clean_run
+    for f in ("results.csv", "pareto.csv", "report.md", "pareto.png", "run.json"):
+        assert (out / f).exists(), f
+    df = pd.read_csv(out / "results.csv")
+    assert len(df) == 6 + 2 and set(df.kind) == {"design", "paper", "conventional"}
+    assert (df.status == "ok").all()
+    assert {"accumulator.volume", "power.p_threshold", "udds60.mpg_raw", "hwfet60.audit_residual_pct"} <= set(df.columns)
+    # 2 chunks of designs: one program per scenario for the chunk shape, plus the two reference runs
+    assert traces == 2 * 3
+    assert len(pd.read_csv(out / "pareto.csv")) >= 1
+
+
+def test_same_config_same_numbers_and_resume_after_an_interruption(tmp_path, cycles, clean_run):
+    cfg, out_clean, _ = clean_run
+    out = tmp_path / "out"
+    c = load_config(cfg)
+
+    def interrupt(i, d):
+        if i == 4:
+            raise KeyboardInterrupt
+        return d
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(c, str(out), progress=None, designs_override=interrupt)
+    assert len(os.listdir(out / "chunks")) == 1               # the finished chunk is kept
+    before = TRACE_COUNT["n"]
+    run_sweep(c, str(out), progress=None)                      # resume: only the missing chunk runs
+    clean = pd.read_csv(out_clean / "results.csv").drop(columns=["pareto", "dominance_rank"])   # added by the CLI
+    assert pd.read_csv(out / "results.csv").equals(clean)
+    assert TRACE_COUNT["n"] == before                          # compiled programs reused
+
+
+def test_a_diverging_design_is_marked_and_its_chunk_mates_are_unchanged(tmp_path, cycles, clean_run):
+    cfg, out_clean, _ = clean_run
+    c = load_config(cfg)
+
+    def poison(i, d):
+        return d.replace(**{"engine.j_eq": float("nan")}) if i == 1 else d
+
+    df, _ = run_sweep(c, str(tmp_path / "out"), progress=None, designs_override=poison)
+    clean = pd.read_csv(out_clean / "results.csv").drop(columns=["pareto", "dominance_rank"])
+    row = df[df.design_id == "d00001"].iloc[0]
+    assert row.status in ("invalid", "diverged") and isinstance(row.reason, str) and row.reason
+    mates = ["d00000", "d00002", "d00003"]
+    a = df[df.design_id.isin(mates)].reset_index(drop=True)
+    b = clean[clean.design_id.isin(mates)].reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b, check_dtype=False)   # a column with the invalid row is object-typed
+
+
+def test_nan_that_passes_validation_is_diverged(tmp_path, cycles):
+    """A design whose simulation produces NaN (rules cannot see it) gets status 'diverged'."""
+    import jax.numpy as jnp
+    c = load_config(write_cfg(tmp_path, cycles))
+
+    def poison(i, d):   # a NaN pedal gain only shows up in the simulation
+        return d.replace(**{"driver.kp": jnp.nan}) if i == 2 else d
+
+    from hydrojax import design as dz
+    orig = dz.check_rules
+    try:
+        dz.check_rules = lambda ds, **k: [[] for _ in ds]
+        df, _ = run_sweep(c, str(tmp_path / "out"), progress=None, designs_override=poison)
+    finally:
+        dz.check_rules = orig
+    assert df[df.design_id == "d00002"].status.iloc[0] == "diverged"
+    assert (df[df.design_id != "d00002"].status == "ok").all()
+
+
+def test_invalid_designs_are_reported_not_fatal(tmp_path, cycles, capsys):
+    cfg = write_cfg(tmp_path, cycles, **{"\"power.p_threshold\" = [40e3, 50e3]":
+                                         "\"accumulator.p_precharge\" = [13e6, 36e6]",
+                                         "[variations]\n": "[base]\n\"accumulator.p_max\" = 35e6\n[variations]\n"})
+    assert main([cfg, "--out", str(tmp_path / "out")]) == 0
+    df = pd.read_csv(tmp_path / "out" / "results.csv")
+    bad = df[df.status == "invalid"]
+    assert len(bad) == 3 and bad.reason.str.contains("accumulator.p_precharge").all()
+    assert main([cfg, "--out", str(tmp_path / "out")]) == 2          # existing folder needs --resume/--force
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_show_and_dry_run(clean_run, tmp_path, capsys):
+    cfg, out, _ = clean_run
+    assert main(["show", str(out), "--design", "d00001", "--out", str(tmp_path / "show")]) == 0
+    assert sorted(os.listdir(tmp_path / "show")) == ["hwfet60.png", "udds60.png"]
+    assert main(["show", str(out), "--design", "d99999"]) == 2
+    assert main([cfg, "--dry-run"]) == 0
+    assert "6 designs" in capsys.readouterr().out
+
+
+def test_lhs_is_stratified_and_seeded(tmp_path, cycles):
+    c = load_config(write_cfg(tmp_path, cycles, **{"samples = 3": "samples = 50"}))
+    v = generate(c)
+    x = np.array([d["accumulator.volume"] for d in v if d["power.p_threshold"] == 40e3])
+    strata = np.floor((x - 0.06) / 0.04 * 50).astype(int)
+    assert sorted(strata) == list(range(50))                  # one sample per stratum
+    assert generate(c) == v                                    # same seed, same designs
