@@ -29,7 +29,6 @@ import platform
 import re
 import resource
 import sys
-import tempfile
 import time
 
 import jax
@@ -37,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import bench_vehicle
+from .fileio import write_atomic as _write_atomic
 from .design import paper_design, stack_designs
 from .scenarios import drive_cycle
 
@@ -259,18 +259,6 @@ def merge(old: list[dict], new: list[dict]) -> list[dict]:
     return [r for r in old if _key(r) not in keys] + list(new)
 
 
-def _write_atomic(path: str, text: str) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _fmt(x, nd=1) -> str:

@@ -11,6 +11,8 @@ import os
 import sys
 import time
 
+from ..fileio import write_atomic
+
 SECTIONS = ("accumulator", "pump_motor", "engine")
 
 
@@ -30,11 +32,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     text = build()
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    tmp = args.out + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, args.out)   # never leave a half-written report
+    write_atomic(args.out, text)
     print(f"wrote {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from ..fileio import write_atomic
+
 EPA_LABEL = {"udds": 14.0, "hwfet": 18.0}          # 2009-10 F-150 4WD 4.6 L, fueleconomy.gov (SPEC §6)
 PAPER = {("4WD", "udds"): 36.0, ("4WD", "hwfet"): 10.0, ("FWD", "udds"): 56.0, ("FWD", "hwfet"): 25.0}
 COLUMNS = ["layout", "loss_set", "cycle", "mass_kg", "mpg_raw", "mpg_raw_uncorrected", "mpg_label", "soc_change",
@@ -247,10 +249,7 @@ def main(argv=None) -> int:
     df = pd.DataFrame(rows, columns=COLUMNS)
     for name, text in (("table1.csv", df.to_csv(index=False, float_format="%.4f")),
                        ("table1.md", render_md(rows, sens, conv_check))):
-        tmp = os.path.join(args.out, name + ".tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, os.path.join(args.out, name))
+        write_atomic(os.path.join(args.out, name), text)
     run = dict(commit=_commit(), dt_s=dt, table1_s=round(t_table, 2), total_s=round(time.perf_counter() - t0, 2),
                figures=[os.path.basename(fig)])
     with open(os.path.join(args.out, "run.json"), "w", encoding="utf-8") as f:

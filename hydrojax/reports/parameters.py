@@ -8,6 +8,8 @@ import argparse
 import os
 import sys
 
+from ..fileio import write_atomic
+
 
 def render() -> str:
     from ..design import parameters
@@ -29,11 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join("docs", "parameters.md"))
     args = ap.parse_args(argv)
     text = render()
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    tmp = args.out + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, args.out)
+    write_atomic(args.out, text)
     print(f"wrote {args.out}")
     return 0
 

@@ -15,6 +15,8 @@ import os
 from collections import Counter
 
 import numpy as np
+
+from ..fileio import write_atomic as _write_atomic
 import pandas as pd
 
 from .pareto import distance_to_front, dominated_by, non_dominated, rank_of
@@ -461,11 +463,6 @@ def render_md(sw: _Sweep, figures: list[str]) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def _write_atomic(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None) -> list[str]:

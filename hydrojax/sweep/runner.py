@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pandas as pd
 
+from ..fileio import write_atomic as _write_atomic
 from .config import CATEGORICAL, SweepConfig, generate
 
 __all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "reference_rows"]
@@ -96,15 +97,6 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
         row["status"], row["reason"] = _status(per_scen, i)
         rows.append(row)
     return rows
-
-
-def _write_atomic(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _chunk_path(out_dir, k):
