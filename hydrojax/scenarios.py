@@ -16,7 +16,7 @@ from .params import pytree_dataclass, state, static
 from .truck import FULL, STRAIGHT, Groups
 from .units import MPH
 
-__all__ = ["Scenario", "drive_cycle", "acceleration", "LABELS"]
+__all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "LABELS"]
 
 LABELS = {"udds": "city", "fuds": "city", "hwfet": "highway"}
 
@@ -27,6 +27,10 @@ class Scenario:
     soc0: jnp.ndarray = state("start SOC of the HP accumulator; NaN = the design's power.soc_high", "-")
     v0: jnp.ndarray = state("start speed", "m/s")
     pedal: jnp.ndarray = state("prescribed pedal (acceleration runs)", "-")
+    steer_profile: jnp.ndarray = state("handwheel profile at steer_dt steps from t = 0 (unit amplitude; zeros: none)",
+                                       "-")
+    steer_amplitude: jnp.ndarray = state("handwheel amplitude multiplying the profile (per design; sign = direction)",
+                                         "rad")
     name: str = static("cycle", "scenario name (metrics are reported under it)")
     kind: str = static("cycle", "'cycle' (driver follows the trace) or 'acceleration' (prescribed pedal)")
     duration_s: float = static(0.0, "simulated time, s")
@@ -34,6 +38,7 @@ class Scenario:
     label: str = static("", "EPA label formula for mpg_label: 'city', 'highway' or '' (none)")
     targets_mps: tuple = static((), "speeds whose first crossing times are recorded (acceleration), m/s")
     groups: Groups = static(STRAIGHT, "wheel groups: straight-line reduction or the full 7-DOF vehicle")
+    steer_dt: float = static(0.01, "handwheel profile sampling step, s")
 
     @property
     def use_pedal(self) -> float:
@@ -58,6 +63,7 @@ def drive_cycle(name_or_csv_path: str = "udds", soc0=float("nan"), duration_s: f
     if label not in ("city", "highway", ""):
         raise ValueError(f"drive_cycle label = {label!r}: expected 'city', 'highway' or ''")
     return Scenario(trace=jnp.asarray(trace), soc0=jnp.asarray(soc0), v0=jnp.asarray(0.0), pedal=jnp.asarray(0.0),
+                    steer_profile=jnp.zeros((2,)), steer_amplitude=jnp.asarray(0.0),
                     name=name, kind="cycle", duration_s=duration, trace_dt=1.0, label=label)
 
 
@@ -67,8 +73,27 @@ def acceleration(duration_s: float = 30.0, soc0=float("nan"), pedal=1.0,
     if not duration_s > 0.0:
         raise ValueError(f"acceleration duration_s = {duration_s}: must be > 0")
     return Scenario(trace=jnp.zeros((2,)), soc0=jnp.asarray(soc0), v0=jnp.asarray(0.0), pedal=jnp.asarray(pedal),
-                    name="accel", kind="acceleration", duration_s=float(duration_s), trace_dt=1.0, label="",
+                    steer_profile=jnp.zeros((2,)), steer_amplitude=jnp.asarray(0.0), name="accel", kind="acceleration", duration_s=float(duration_s), trace_dt=1.0, label="",
                     targets_mps=tuple(float(s) * MPH for s in targets_mph))
+
+
+def sine_with_dwell(amplitude_deg=40.0, direction=1.0, speed_kmh=80.0, soc0=0.6, lead_s=1.0, after_cos_s=3.0,
+                    steer_dt=0.01) -> Scenario:
+    """NHTSA sine with dwell (FMVSS 126, SPEC §5) on the full 7-DOF truck: straight at ``speed_kmh`` for ``lead_s``,
+    then the handwheel profile of :func:`hydrojax.fmvss126.handwheel_deg`; the driver holds the entry speed (the
+    paper's condition). ``amplitude_deg`` and ``direction`` (+1 left first, -1 right first) may be one value per
+    design (give arrays to ``simulate`` through ``Scenario.replace``)."""
+    from . import fmvss126 as fm
+    from .units import DEG, KMH
+    duration = lead_s + fm.T_COS + after_cos_s
+    t = np.arange(0.0, duration + 2 * steer_dt, steer_dt)
+    profile = fm.handwheel_deg(t - lead_s, 1.0)
+    v = float(speed_kmh) * KMH
+    return Scenario(trace=jnp.full((int(math.ceil(duration)) + 2,), v), soc0=jnp.asarray(soc0), v0=jnp.asarray(v),
+                    pedal=jnp.asarray(0.0), steer_profile=jnp.asarray(profile),
+                    steer_amplitude=jnp.asarray(np.asarray(amplitude_deg) * np.asarray(direction) * DEG),
+                    name="sine_with_dwell", kind="cycle", duration_s=duration, trace_dt=1.0, label="",
+                    groups=FULL, steer_dt=steer_dt)
 
 
 def full_vehicle(s: Scenario) -> Scenario:

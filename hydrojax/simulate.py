@@ -91,7 +91,8 @@ def _interp_trace(trace, t, trace_dt):
     return trace[i] * (1.0 - f) + trace[i + 1] * f
 
 
-def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, block_steps, n_blocks, dtype):
+def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, *, scen: Scenario, dt, block_steps,
+             n_blocks, dtype):
     groups = scen.groups
     model = _model(design)
     pp = model.prepare(design, groups)
@@ -104,11 +105,15 @@ def _run_one(design: Design, trace, soc0, v0, pedal, *, scen: Scenario, dt, bloc
     use_pedal = jnp.asarray(scen.use_pedal, dtype)
     zero = jnp.zeros((), dtype)
 
+    steering_ratio = design.vehicle.chassis.steering_ratio
+
     def inputs(k):
         t_end = (k + 1).astype(dtype) * dt
+        t_mid = (k.astype(dtype) + 0.5) * dt          # prescribed inputs sampled at mid-step (second order)
+        steer = steer_amp * _interp_trace(steer_profile, t_mid, scen.steer_dt) / steering_ratio
         return tr.TruckInputs(v_ref=_interp_trace(trace, t_end, scen.trace_dt),
                               v_ref_ahead=_interp_trace(trace, t_end + preview, scen.trace_dt),
-                              pedal=pedal, use_pedal=use_pedal, steer=zero)
+                              pedal=pedal, use_pedal=use_pedal, steer=steer + zero)
 
     en_struct, log_struct = jax.eval_shape(lambda s: model.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
 
@@ -208,11 +213,11 @@ _COMPILED = {}
 def _compiled(scen_static, dt, block_steps, n_blocks, dtype):
     key = (scen_static, float(dt), block_steps, n_blocks, jnp.dtype(dtype).name)
     if key not in _COMPILED:
-        def run(designs, trace, soc0, v0, pedal, scen):
+        def run(designs, trace, steer_profile, soc0, v0, pedal, steer_amp, scen):
             TRACE_COUNT["n"] += 1
-            one = lambda d, s, v, p: _run_one(d, trace, s, v, p, scen=scen, dt=dt, block_steps=block_steps,
-                                              n_blocks=n_blocks, dtype=dtype)
-            return jax.vmap(one)(designs, soc0, v0, pedal)
+            one = lambda d, s, v, p, a: _run_one(d, trace, steer_profile, s, v, p, a, scen=scen, dt=dt,
+                                                 block_steps=block_steps, n_blocks=n_blocks, dtype=dtype)
+            return jax.vmap(one)(designs, soc0, v0, pedal, steer_amp)
         _COMPILED[key] = jax.jit(run, static_argnames=("scen",))
     return _COMPILED[key]
 
@@ -236,13 +241,17 @@ def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: flo
     if n_blocks < 1:
         raise ValueError(f"scenario {scenario.name!r}: duration {scenario.duration_s} s is shorter than one block")
     per_design = [_pad(jnp.broadcast_to(jnp.asarray(x, dtype), (n,)), pad) for x in
-                  (scenario.soc0, scenario.v0, scenario.pedal)]
+                  (scenario.soc0, scenario.v0, scenario.pedal, scenario.steer_amplitude)]
     if sharding is not None:
         per_design = [jax.device_put(x, sharding) for x in per_design]
     trace = jnp.asarray(scenario.trace, dtype)
-    static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None)
-    fn = _compiled((scenario.name, scenario.kind, scenario.duration_s, trace.shape), dt, block_steps, n_blocks, dtype)
-    out, logs = fn(batch, trace, *per_design, scen=static_part)
+    profile = jnp.asarray(scenario.steer_profile, dtype)
+    static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None, steer_profile=None,
+                                   steer_amplitude=None)
+    fn = _compiled((scenario.name, scenario.kind, scenario.duration_s, trace.shape, profile.shape), dt, block_steps,
+                   n_blocks, dtype)
+    soc0, v0, pedal, steer_amp = per_design
+    out, logs = fn(batch, trace, profile, soc0, v0, pedal, steer_amp, scen=static_part)
     out = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64)[:n], out)
     logs = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], logs)
     metrics = _metrics(scenario, out, logs, dt, blocks_per_s, n)
