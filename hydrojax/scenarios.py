@@ -94,8 +94,3 @@ def sine_with_dwell(amplitude_deg=40.0, direction=1.0, speed_kmh=80.0, soc0=0.6,
                     steer_amplitude=jnp.asarray(np.asarray(amplitude_deg) * np.asarray(direction) * DEG),
                     name="sine_with_dwell", kind="cycle", duration_s=duration, trace_dt=1.0, label="",
                     groups=FULL, steer_dt=steer_dt)
-
-
-def full_vehicle(s: Scenario) -> Scenario:
-    """The same scenario on the full 7-DOF step (for checks against the straight-line reduction)."""
-    return s.replace(groups=FULL)

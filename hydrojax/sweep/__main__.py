@@ -125,7 +125,8 @@ def run(argv) -> int:
     import hydrojax as hj
     from .pareto import dominance_rank, non_dominated
     from .report import write_report
-    from .runner import config_json, constraint_mask, dump_json, run_sweep
+    from .report import constraint_ok
+    from .runner import config_json, dump_json, run_sweep
     os.makedirs(out, exist_ok=True)
     dump_json(os.path.join(out, "sweep_config.json"), config_json(cfg))
     print(f"{cfg.name}: {n} designs, {-(-n // cfg.chunk)} chunks of {cfg.chunk}, scenarios "
@@ -139,7 +140,9 @@ def run(argv) -> int:
     elapsed = time.perf_counter() - t0
     designs = df["kind"] == "design"
     ok = (df["status"] == "ok").to_numpy()
-    feasible = ok & constraint_mask(df, cfg.constraints) & designs.to_numpy()
+    feasible = ok & designs.to_numpy()
+    for c in cfg.constraints:          # the report's own check: a missing or NaN value fails
+        feasible &= constraint_ok(df, c)
     vals = np.column_stack([df[o["metric"]].to_numpy(float) for o in cfg.objectives])
     senses = [o["sense"] for o in cfg.objectives]
     front = non_dominated(vals, senses, feasible)

@@ -194,22 +194,6 @@ def assemble(out_dir: str) -> pd.DataFrame:
     return df
 
 
-def constraint_mask(df: pd.DataFrame, constraints) -> np.ndarray:
-    ok = np.ones(len(df), bool)
-    for c in constraints:
-        col = pd.to_numeric(df[c["metric"]].replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
-                            errors="coerce").to_numpy(float)
-        v = float(c["value"])
-        op = c["op"]
-        ok &= np.isfinite(col) & {"==": col == v, "!=": col != v, "<": col < v, "<=": col <= v, ">": col > v,
-                                  ">=": col >= v}[op]
-    return ok
-
-
-def used_categorical(cfg) -> list[str]:
-    return [k for k in cfg.varied if k in CATEGORICAL]
-
-
 def config_json(cfg: SweepConfig) -> dict:
     """The resolved config (what ``show`` needs to rebuild a design), JSON-serialisable."""
     return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
