@@ -18,9 +18,10 @@ if "xla_force_host_platform_device_count" not in _os.environ.get("XLA_FLAGS", ""
 
 from . import numerics, params, tables, units  # noqa: E402,F401
 from .design import Design, check_rules, paper_design, parameters, stack_designs, unstack_designs  # noqa: E402
-from .scenarios import Scenario, acceleration, drive_cycle, sine_with_dwell  # noqa: E402
-from .simulate import DEFAULT_DT, FLAGS, METRICS, decode_flags, simulate  # noqa: E402
+from .scenarios import Scenario, acceleration, drive_cycle, sine_with_dwell, slowly_increasing_steer  # noqa: E402
+from .simulate import DEFAULT_DT, FLAGS, MANEUVER_METRICS, METRICS, decode_flags, simulate, trajectory  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["Design", "paper_design", "parameters", "check_rules", "stack_designs", "unstack_designs", "Scenario",
-           "drive_cycle", "acceleration", "sine_with_dwell", "simulate", "DEFAULT_DT", "FLAGS", "METRICS", "decode_flags"]
+           "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "simulate", "trajectory",
+           "DEFAULT_DT", "FLAGS", "METRICS", "MANEUVER_METRICS", "decode_flags"]

@@ -210,7 +210,8 @@ def step(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt, groups):
         speed=vs.vx, soc=z, soc_pressure=z, p_acc=z, p_res=z, t_gas=z, engine_on=z + 1.0, engine_speed=w_e_new,
         engine_torque=t_brake_e, engine_power=t_brake_e * w_e_mid, engine_power_cmd=t_brake_e * w_e_mid,
         acc_power=z, pedal=pedal, pm_torque=vin.t_pm, x_pm=jnp.zeros((2,), v.dtype), brake_torque=vo.t_brake,
-        yaw_rate=z, lateral_velocity=z, x=vs.x, y=z, gear=gear)
+        yaw_rate=z, lateral_velocity=z, x=vs.x, y=z, gear=gear, yaw_ref=z, mz_cmd=z, mz_wheel=z, side_slip=z,
+        lifted=vo.lifted, lateral_acceleration=z)
     new = ConvState(vehicle=vs, engine_omega=w_e_new, gear=gear,
                     t_shift=t_shift, locked=lock, driver=drv)
     return new, en, log

@@ -27,6 +27,7 @@ from .components import tire as ty
 from .control.allocation import AllocationParams
 from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
+from .control.vsc import VSCParams
 from .params import get_path, is_pytree_dataclass, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
@@ -69,7 +70,8 @@ def _factory(fn):
 
 @pytree_dataclass
 class Design:
-    """One truck: vehicle, engine, engine pump, wheel pump/motors, accumulator, reservoir, lines and controllers.
+    """One truck: vehicle, engine, engine pump, wheel pump/motors, accumulator, reservoir, lines and controllers
+    (driver, power management, allocation, stability control).
 
     ``design.get("accumulator.volume")`` and ``design.replace(**{"accumulator.volume": 0.1})`` work by dotted path.
     """
@@ -86,6 +88,7 @@ class Design:
     driver: DriverParams = _factory(DriverParams)
     power: PowerManagementParams = _factory(PowerManagementParams)
     allocation: AllocationParams = _factory(AllocationParams)
+    vsc: VSCParams = _factory(VSCParams)
 
     def get(self, path: str):
         """The value at a dotted path; a derived default is reported resolved."""

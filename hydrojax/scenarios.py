@@ -16,7 +16,7 @@ from .params import pytree_dataclass, state, static
 from .truck import FULL, STRAIGHT, Groups
 from .units import MPH
 
-__all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "LABELS"]
+__all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "LABELS"]
 
 LABELS = {"udds": "city", "fuds": "city", "hwfet": "highway"}
 
@@ -31,8 +31,15 @@ class Scenario:
                                        "-")
     steer_amplitude: jnp.ndarray = state("handwheel amplitude multiplying the profile (per design; sign = direction)",
                                          "rad")
+    reference_amplitude: jnp.ndarray = state("FMVSS 126 reference handwheel angle A (SIS at 0.3 g) for the 5A "
+                                             "displacement rule; NaN: not a sine with dwell", "rad")
     name: str = static("cycle", "scenario name (metrics are reported under it)")
-    kind: str = static("cycle", "'cycle' (driver follows the trace) or 'acceleration' (prescribed pedal)")
+    kind: str = static("cycle", "'cycle' (driver follows the trace), 'acceleration' (prescribed pedal) or "
+                                "'maneuver' (full 7-DOF steering run from v0; see driver)")
+    driver: str = static("trace", "maneuvers: 'hold' (the driver holds the entry speed v0 up to the steer, then keeps "
+                                  "that throttle through it), 'speed_pi' (the speed PI keeps chasing v0 throughout) "
+                                  "or 'coast' (throttle released: pedal 0, no regeneration)")
+    steer_start_s: float = static(0.0, "when the prescribed steer starts (the FMVSS timings count from it), s")
     duration_s: float = static(0.0, "simulated time, s")
     trace_dt: float = static(1.0, "trace sampling step, s")
     label: str = static("", "EPA label formula for mpg_label: 'city', 'highway' or '' (none)")
@@ -42,6 +49,8 @@ class Scenario:
 
     @property
     def use_pedal(self) -> float:
+        if self.kind == "maneuver":
+            return 1.0 if self.driver == "coast" else 0.0
         return 0.0 if self.kind == "cycle" else 1.0
 
 
@@ -64,7 +73,7 @@ def drive_cycle(name_or_csv_path: str = "udds", soc0=float("nan"), duration_s: f
         raise ValueError(f"drive_cycle label = {label!r}: expected 'city', 'highway' or ''")
     return Scenario(trace=jnp.asarray(trace), soc0=jnp.asarray(soc0), v0=jnp.asarray(0.0), pedal=jnp.asarray(0.0),
                     steer_profile=jnp.zeros((2,)), steer_amplitude=jnp.asarray(0.0),
-                    name=name, kind="cycle", duration_s=duration, trace_dt=1.0, label=label)
+                    reference_amplitude=jnp.asarray(float("nan")), name=name, kind="cycle", duration_s=duration, trace_dt=1.0, label=label)
 
 
 def acceleration(duration_s: float = 30.0, soc0=float("nan"), pedal=1.0,
@@ -73,24 +82,56 @@ def acceleration(duration_s: float = 30.0, soc0=float("nan"), pedal=1.0,
     if not duration_s > 0.0:
         raise ValueError(f"acceleration duration_s = {duration_s}: must be > 0")
     return Scenario(trace=jnp.zeros((2,)), soc0=jnp.asarray(soc0), v0=jnp.asarray(0.0), pedal=jnp.asarray(pedal),
-                    steer_profile=jnp.zeros((2,)), steer_amplitude=jnp.asarray(0.0), name="accel", kind="acceleration", duration_s=float(duration_s), trace_dt=1.0, label="",
+                    steer_profile=jnp.zeros((2,)), steer_amplitude=jnp.asarray(0.0),
+                    reference_amplitude=jnp.asarray(float("nan")), name="accel", kind="acceleration",
+                    duration_s=float(duration_s), trace_dt=1.0, label="",
                     targets_mps=tuple(float(s) * MPH for s in targets_mph))
 
 
+def _check_driver(driver):
+    if driver not in ("hold", "speed_pi", "coast"):
+        raise ValueError(f"driver = {driver!r}: expected 'hold' (entry throttle held), 'speed_pi' (closed-loop speed "
+                         f"hold) or 'coast' (throttle released)")
+
+
 def sine_with_dwell(amplitude_deg=40.0, direction=1.0, speed_kmh=80.0, soc0=0.6, lead_s=1.0, after_cos_s=3.0,
-                    steer_dt=0.01) -> Scenario:
+                    steer_dt=0.01, driver="hold", reference_deg=float("nan")) -> Scenario:
     """NHTSA sine with dwell (FMVSS 126, SPEC §5) on the full 7-DOF truck: straight at ``speed_kmh`` for ``lead_s``,
     then the handwheel profile of :func:`hydrojax.fmvss126.handwheel_deg`; the driver holds the entry speed (the
-    paper's condition). ``amplitude_deg`` and ``direction`` (+1 left first, -1 right first) may be one value per
-    design (give arrays to ``simulate`` through ``Scenario.replace``)."""
+    paper's condition, ``driver="hold"``) or releases the throttle (``"coast"``, FMVSS). ``amplitude_deg``,
+    ``direction`` (+1 left first, -1 right first), ``reference_deg`` (A, for the 5A rule) and the entry speed
+    (``v0``) may be one value per design (``Scenario.replace`` with arrays; road friction is the design's
+    ``vehicle.tire.mu_road``)."""
     from . import fmvss126 as fm
     from .units import DEG, KMH
+    _check_driver(driver)
     duration = lead_s + fm.T_COS + after_cos_s
     t = np.arange(0.0, duration + 2 * steer_dt, steer_dt)
     profile = fm.handwheel_deg(t - lead_s, 1.0)
     v = float(speed_kmh) * KMH
-    return Scenario(trace=jnp.full((int(math.ceil(duration)) + 2,), v), soc0=jnp.asarray(soc0), v0=jnp.asarray(v),
+    return Scenario(trace=jnp.ones((int(math.ceil(duration)) + 2,)), soc0=jnp.asarray(soc0), v0=jnp.asarray(v),
                     pedal=jnp.asarray(0.0), steer_profile=jnp.asarray(profile),
                     steer_amplitude=jnp.asarray(np.asarray(amplitude_deg) * np.asarray(direction) * DEG),
-                    name="sine_with_dwell", kind="cycle", duration_s=duration, trace_dt=1.0, label="",
-                    groups=FULL, steer_dt=steer_dt)
+                    reference_amplitude=jnp.asarray(np.asarray(reference_deg) * DEG),
+                    name="sine_with_dwell", kind="maneuver", driver=driver, steer_start_s=float(lead_s),
+                    duration_s=duration, trace_dt=1.0, label="", groups=FULL, steer_dt=steer_dt)
+
+
+def slowly_increasing_steer(speed_kmh=80.0, rate_deg_s=13.5, max_deg=120.0, direction=1.0, soc0=0.6, lead_s=1.0,
+                            steer_dt=0.05) -> Scenario:
+    """NHTSA slowly increasing steer (SPEC §5): at ``speed_kmh``, the handwheel ramps at ``rate_deg_s`` from
+    ``lead_s`` until ``max_deg`` (past 0.5 g for the paper truck), the driver holding the speed. Run it with the
+    VSC off (:func:`hydrojax.handling.identify` does) to find A and K_us."""
+    from .units import DEG, KMH
+    if not (rate_deg_s > 0.0 and max_deg > 0.0):
+        raise ValueError(f"slowly_increasing_steer rate_deg_s = {rate_deg_s}, max_deg = {max_deg}: must be > 0")
+    duration = lead_s + max_deg / rate_deg_s
+    t = np.arange(0.0, duration + 2 * steer_dt, steer_dt)
+    profile = np.clip(rate_deg_s * (t - lead_s), 0.0, max_deg)
+    v = float(speed_kmh) * KMH
+    return Scenario(trace=jnp.ones((int(math.ceil(duration)) + 2,)), soc0=jnp.asarray(soc0), v0=jnp.asarray(v),
+                    pedal=jnp.asarray(0.0), steer_profile=jnp.asarray(profile),
+                    steer_amplitude=jnp.asarray(np.asarray(direction) * DEG),
+                    reference_amplitude=jnp.asarray(float("nan")), name="sis", kind="maneuver", driver="hold",
+                    steer_start_s=float(lead_s), duration_s=float(math.floor(duration * 10.0) / 10.0), trace_dt=1.0,
+                    label="", groups=FULL, steer_dt=steer_dt)

@@ -25,7 +25,7 @@ from .scenarios import Scenario
 from .units import MPH
 from .vehicle import DEFAULT_DT
 
-__all__ = ["simulate", "DEFAULT_DT", "FLAGS", "METRICS", "TRACE_COUNT", "decode_flags"]
+__all__ = ["simulate", "trajectory", "DEFAULT_DT", "FLAGS", "METRICS", "MANEUVER_METRICS", "TRACE_COUNT", "decode_flags"]
 
 TRACE_COUNT = {"n": 0}
 
@@ -57,6 +57,23 @@ METRICS = {
     "flags": "bitmask: 1 nan_inf, 2 out_of_bounds, 4 not_followed, 8 target_not_reached",
 }
 
+# Maneuver runs (kind 'maneuver') add these (FMVSS 126 by hydrojax.fmvss126's definitions, sampled in the scan).
+MANEUVER_METRICS = {
+    "amplitude_deg": "handwheel amplitude of the run, deg", "direction": "first steer direction, +1 left / -1 right",
+    "yaw_peak_rad_s": "first yaw-rate peak after the steering reversal (signed), rad/s",
+    "yaw_ratio_1s": "yaw rate at COS + 1.00 s over the peak (criterion <= 0.35)",
+    "yaw_ratio_175s": "yaw rate at COS + 1.75 s over the peak (criterion <= 0.20)",
+    "lateral_disp_m": "lateral displacement of the CG at BOS + 1.07 s in the first steer direction, m",
+    "yaw_stable": "both yaw-rate ratio criteria met",
+    "pass": "yaw_stable and, from 5A up, the displacement criterion by GVWR (1.83 m <= 3500 kg, else 1.52 m)",
+    "peak_side_slip_deg": "peak |side-slip angle|, deg", "speed_loss_kmh": "entry speed minus the lowest speed, km/h",
+    "wheel_lift_s": "wheel-seconds with a wheel lifted", "wheel_lift": "any wheel lifted during the run",
+    "mz_cmd_max_knm": "peak |corrective yaw moment command|, kN m",
+    "mz_wheel_max_knm": "peak |yaw moment of the wheel torques (P/M gear minus friction brakes) at the tyre radius|, kN m",
+    "int_yaw_error2": "integral of (r_ref - r)^2, rad^2/s", "int_side_slip2": "integral of side-slip^2, rad^2 s",
+    "int_mz2": "integral of Mz_cmd^2, (kN m)^2 s", "int_speed_loss_m": "integral of max(v0 - v, 0), m",
+}
+
 
 def decode_flags(flags: int) -> list[str]:
     return [name for name, bit in FLAGS.items() if int(flags) & bit]
@@ -71,6 +88,88 @@ class _Monitor:
     t_gas_min: jnp.ndarray = state("lowest HP gas temperature", "K")
     t_gas_max: jnp.ndarray = state("highest HP gas temperature", "K")
     v_min: jnp.ndarray = state("lowest speed", "m/s")
+    maneuver: object = state("_ManeuverMonitor on maneuvers, None otherwise")
+
+
+@pytree_dataclass
+class _ManeuverMonitor:
+    """In-graph FMVSS 126 sampling and the running integrals of a maneuver (the tuning loss reads them too)."""
+    s_prev: jnp.ndarray = state("previous sample of the yaw rate in the reversed direction", "rad/s")
+    rising: jnp.ndarray = state("1 while that signal was not falling at the previous sample", "-")
+    peak: jnp.ndarray = state("first yaw-rate peak after the steering reversal (signed); 0 until found", "rad/s")
+    found: jnp.ndarray = state("1 once the first peak is found", "-")
+    s_max: jnp.ndarray = state("largest reversed-direction yaw rate in the window (fallback peak)", "rad/s")
+    r_max: jnp.ndarray = state("the signed yaw rate at s_max", "rad/s")
+    r_1s: jnp.ndarray = state("yaw rate at COS + 1.00 s", "rad/s")
+    r_175s: jnp.ndarray = state("yaw rate at COS + 1.75 s", "rad/s")
+    y_bos: jnp.ndarray = state("lateral position at BOS", "m")
+    y_107: jnp.ndarray = state("lateral position at BOS + 1.07 s", "m")
+    beta_max: jnp.ndarray = state("peak |side-slip|", "rad")
+    lifted_s: jnp.ndarray = state("wheel-seconds with a wheel lifted", "s")
+    err2: jnp.ndarray = state("integral of (r_ref - r)^2", "rad^2/s")
+    beta2: jnp.ndarray = state("integral of side-slip^2", "rad^2 s")
+    mz2: jnp.ndarray = state("integral of Mz_cmd^2", "N^2 m^2 s")
+    speed_loss: jnp.ndarray = state("integral of max(v0 - v, 0)", "m")
+    mz_abs_max: jnp.ndarray = state("peak |Mz_cmd|", "N m")
+    mz_wheel_max: jnp.ndarray = state("peak |yaw moment of the wheel torques|", "N m")
+
+
+def _maneuver_init(dtype):
+    z = jnp.zeros((), dtype)
+    return _ManeuverMonitor(s_prev=z, rising=z + 1.0, peak=z, found=z, s_max=z, r_max=z, r_1s=z, r_175s=z, y_bos=z,
+                            y_107=z, beta_max=z, lifted_s=z, err2=z, beta2=z, mz2=z, speed_loss=z, mz_abs_max=z,
+                            mz_wheel_max=z)
+
+
+def _maneuver_times(scen: Scenario, steer_amp, dtype):
+    """(reversal, COS + 1.00, COS + 1.75, BOS, BOS + 1.07) in s of simulated time; BOS = when the handwheel first
+    reaches 5 deg on the sine (per design, from its amplitude; never when it stays below)."""
+    from . import fmvss126 as fm
+    t0 = scen.steer_start_s
+    a_deg = jnp.abs(steer_amp) * (180.0 / math.pi)
+    ratio = jnp.clip(fm.BOS_DEG / jnp.maximum(a_deg, 1e-3), 0.0, 1.0)
+    bos = jnp.where(a_deg > fm.BOS_DEG, t0 + jnp.arcsin(ratio) / (2.0 * math.pi * fm.FREQ_HZ), jnp.inf)
+    c = lambda x: jnp.asarray(x, dtype)
+    return (c(t0 + fm.T_REVERSAL), c(t0 + fm.T_COS + 1.0), c(t0 + fm.T_COS + 1.75), bos.astype(dtype),
+            (bos + 1.07).astype(dtype))
+
+
+def _sample(value, t_star, t1, dt, x0, x1):
+    """Linear interpolation of x at t_star if it falls in (t1 - dt, t1], else the value kept."""
+    inside = (t_star > t1 - dt) & (t_star <= t1)
+    f = (t_star - (t1 - dt)) / dt
+    return jnp.where(inside, x0 + f * (x1 - x0), value)
+
+
+def _maneuver_after(m, vb, vs, log, k, dt, times, steer_amp, v0):
+    """Update the FMVSS samples after one step (first-peak rule as :func:`hydrojax.fmvss126.yaw_ratios`: the first
+    local maximum of the reversed-direction yaw rate in [reversal, COS + 1 s], the window maximum if none)."""
+    t_rev, t_1, t_175, t_bos, t_107 = times
+    t1 = (k + 1).astype(vs.r.dtype) * dt
+    direction = jnp.where(steer_amp >= 0.0, 1.0, -1.0)
+    r1 = vs.r
+    sig = -direction * r1
+    in_window = (t1 >= t_rev) & (t1 <= t_1)
+    # the previous sample is a local maximum if it was rising into it and this one is not above it
+    is_peak = in_window & (m.found < 0.5) & (m.s_prev > 0.0) & (m.rising > 0.5) & (sig <= m.s_prev) & (
+        t1 - dt >= t_rev)
+    peak = jnp.where(is_peak, -direction * m.s_prev, m.peak)
+    found = jnp.where(is_peak, 1.0, m.found)
+    better = in_window & (sig > m.s_max)
+    r_prev = vb.r
+    beta = log.side_slip
+    err = log.yaw_ref - r1
+    return _ManeuverMonitor(
+        s_prev=sig, rising=(sig >= m.s_prev).astype(sig.dtype), peak=peak, found=found,
+        s_max=jnp.where(better, sig, m.s_max), r_max=jnp.where(better, r1, m.r_max),
+        r_1s=_sample(m.r_1s, t_1, t1, dt, r_prev, r1), r_175s=_sample(m.r_175s, t_175, t1, dt, r_prev, r1),
+        y_bos=_sample(m.y_bos, t_bos, t1, dt, vb.y, vs.y),
+        y_107=_sample(m.y_107, t_107, t1, dt, vb.y, vs.y),
+        beta_max=jnp.maximum(m.beta_max, jnp.abs(beta)), lifted_s=m.lifted_s + jnp.sum(log.lifted) * dt,
+        err2=m.err2 + err * err * dt, beta2=m.beta2 + beta * beta * dt, mz2=m.mz2 + log.mz_cmd ** 2 * dt,
+        speed_loss=m.speed_loss + jnp.maximum(v0 - vs.vx, 0.0) * dt,
+        mz_abs_max=jnp.maximum(m.mz_abs_max, jnp.abs(log.mz_cmd)),
+        mz_wheel_max=jnp.maximum(m.mz_wheel_max, jnp.abs(log.mz_wheel)))
 
 
 def _zeros_like_struct(struct):
@@ -91,8 +190,8 @@ def _interp_trace(trace, t, trace_dt):
     return trace[i] * (1.0 - f) + trace[i + 1] * f
 
 
-def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, *, scen: Scenario, dt, block_steps,
-             n_blocks, dtype):
+def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, ref_amp, *, scen: Scenario, dt,
+             block_steps, n_blocks, dtype, checkpoint=False):
     groups = scen.groups
     model = _model(design)
     pp = model.prepare(design, groups)
@@ -106,27 +205,36 @@ def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, *
     zero = jnp.zeros((), dtype)
 
     steering_ratio = design.vehicle.chassis.steering_ratio
+    maneuver = scen.kind == "maneuver"
+    v_scale = jnp.asarray(v0, dtype) if maneuver else jnp.asarray(1.0, dtype)     # maneuver traces are relative
+    # 'hold': the driver holds the entry speed up to the steer, then keeps that throttle (SPEC §5 interpretation)
+    freeze_from = scen.steer_start_s if (maneuver and scen.driver == "hold") else math.inf
 
     def inputs(k):
         t_end = (k + 1).astype(dtype) * dt
         t_mid = (k.astype(dtype) + 0.5) * dt          # prescribed inputs sampled at mid-step (second order)
         steer = steer_amp * _interp_trace(steer_profile, t_mid, scen.steer_dt) / steering_ratio
-        return tr.TruckInputs(v_ref=_interp_trace(trace, t_end, scen.trace_dt),
-                              v_ref_ahead=_interp_trace(trace, t_end + preview, scen.trace_dt),
-                              pedal=pedal, use_pedal=use_pedal, steer=steer + zero)
+        return tr.TruckInputs(v_ref=v_scale * _interp_trace(trace, t_end, scen.trace_dt),
+                              v_ref_ahead=v_scale * _interp_trace(trace, t_end + preview, scen.trace_dt),
+                              pedal=pedal, use_pedal=use_pedal, steer=steer + zero,
+                              freeze_pedal=jnp.where(t_mid >= freeze_from, 1.0, 0.0).astype(dtype))
 
     en_struct, log_struct = jax.eval_shape(lambda s: model.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
 
     def inner(carry, _):
         s, k, sums, mon, _log = carry
         v_before = s.vehicle.vx
+        vs_before = s.vehicle
         s, en, log = model.step(pp, s, inputs(k), dt, groups)
+        if maneuver:
+            mon = mon.replace(maneuver=_maneuver_after(mon.maneuver, vs_before, s.vehicle, log, k, dt, man_times,
+                                                       steer_amp, v0))
         sums = jax.tree_util.tree_map(jnp.add, sums, en)
         t0 = k.astype(dtype) * dt
         v1 = s.vehicle.vx
         frac = jnp.clip((targets - v_before) / jnp.where(v1 > v_before, v1 - v_before, 1.0), 0.0, 1.0)
         crossed = (v_before < targets) & (v1 >= targets) & jnp.isinf(mon.t_cross)
-        mon = _Monitor(t_cross=jnp.where(crossed, t0 + frac * dt, mon.t_cross),
+        mon = mon.replace(t_cross=jnp.where(crossed, t0 + frac * dt, mon.t_cross),
                        p_acc_max=jnp.maximum(mon.p_acc_max, log.p_acc),
                        soc_volume_min=jnp.minimum(mon.soc_volume_min, model.summary(pp, s)[3]),
                        p_res_min=jnp.minimum(mon.p_res_min, log.p_res),
@@ -141,10 +249,14 @@ def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, *
         totals = jax.tree_util.tree_map(jnp.add, totals, sums)
         return (s, k, totals, mon), log
 
+    if checkpoint:          # reverse mode keeps one carry per block and recomputes the block's steps
+        outer = jax.checkpoint(outer)
     big = jnp.asarray(jnp.inf, dtype)
+    man_times = _maneuver_times(scen, steer_amp, dtype) if maneuver else None
     mon0 = _Monitor(t_cross=jnp.full(targets.shape, jnp.inf, dtype), p_acc_max=p_a,
                     soc_volume_min=oil_a, p_res_min=big, t_gas_min=big,
-                    t_gas_max=-big, v_min=jnp.asarray(v0, dtype))
+                    t_gas_max=-big, v_min=jnp.asarray(v0, dtype),
+                    maneuver=_maneuver_init(dtype) if maneuver else None)
     (s_end, _, totals, mon), logs = lax.scan(outer, (s0, jnp.int32(0), _zeros_like_struct(en_struct), mon0), None,
                                              length=n_blocks)
     e_end = model.stored_energy(pp, s_end, groups)
@@ -156,7 +268,9 @@ def _run_one(design: Design, trace, steer_profile, soc0, v0, pedal, steer_amp, *
                lhv=design.engine.lhv, fuel_density=design.engine.fuel_density,
                p_max=design.accumulator.p_max if hybrid else jnp.asarray(jnp.inf, dtype),
                p_lp_pre=design.reservoir.p_precharge if hybrid else jnp.asarray(0.0, dtype),
-               hybrid=jnp.asarray(1.0 if hybrid else 0.0), v0=jnp.asarray(v0, dtype))
+               hybrid=jnp.asarray(1.0 if hybrid else 0.0), v0=jnp.asarray(v0, dtype),
+               steer_amp=jnp.asarray(steer_amp, dtype), ref_amp=jnp.asarray(ref_amp, dtype),
+               gvwr=jnp.asarray(design.vehicle.chassis.gvwr, dtype))
     return out, logs
 
 
@@ -213,13 +327,36 @@ _COMPILED = {}
 def _compiled(scen_static, dt, block_steps, n_blocks, dtype):
     key = (scen_static, float(dt), block_steps, n_blocks, jnp.dtype(dtype).name)
     if key not in _COMPILED:
-        def run(designs, trace, steer_profile, soc0, v0, pedal, steer_amp, scen):
+        def run(designs, trace, steer_profile, soc0, v0, pedal, steer_amp, ref_amp, scen):
             TRACE_COUNT["n"] += 1
-            one = lambda d, s, v, p, a: _run_one(d, trace, steer_profile, s, v, p, a, scen=scen, dt=dt,
-                                                 block_steps=block_steps, n_blocks=n_blocks, dtype=dtype)
-            return jax.vmap(one)(designs, soc0, v0, pedal, steer_amp)
+            one = lambda d, s, v, p, a, ra: _run_one(d, trace, steer_profile, s, v, p, a, ra, scen=scen, dt=dt,
+                                                     block_steps=block_steps, n_blocks=n_blocks, dtype=dtype)
+            return jax.vmap(one)(designs, soc0, v0, pedal, steer_amp, ref_amp)
         _COMPILED[key] = jax.jit(run, static_argnames=("scen",))
     return _COMPILED[key]
+
+
+def trajectory(scenario: Scenario, design: Design, dt: float = DEFAULT_DT, log_every: float | None = None,
+               dtype=jnp.float32, checkpoint: bool = True):
+    """One design's run as a pure JAX function (jit-, vmap- and grad-able; what :mod:`hydrojax.tune` differentiates).
+
+    ``design`` must be resolved (:func:`hydrojax.design.resolve`) and unbatched; the scenario's per-design leaves
+    must be scalars. Returns ``(out, logs)``: ``out`` a dict of JAX values (``out["mon"].maneuver`` holds the
+    maneuver samples and running integrals of :class:`_ManeuverMonitor` on maneuvers, ``out["totals"]`` the audit
+    sums), ``logs`` the :class:`hydrojax.truck.StepLog` at the end of each block (1 s, or ``log_every``).
+    ``checkpoint``: rematerialise each block in reverse mode, so a gradient's memory grows with the number of blocks,
+    not of steps."""
+    block_steps, blocks_per_s = _block_steps(dt, log_every)
+    n_blocks = int(round(scenario.duration_s * blocks_per_s))
+    if n_blocks < 1:
+        raise ValueError(f"scenario {scenario.name!r}: duration {scenario.duration_s} s is shorter than one block")
+    leaves = [jnp.asarray(x, dtype) for x in (scenario.soc0, scenario.v0, scenario.pedal, scenario.steer_amplitude,
+                                               scenario.reference_amplitude)]
+    static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None, steer_profile=None,
+                                   steer_amplitude=None, reference_amplitude=None)
+    return _run_one(_cast(design, dtype), jnp.asarray(scenario.trace, dtype),
+                    jnp.asarray(scenario.steer_profile, dtype), *leaves, scen=static_part, dt=dt,
+                    block_steps=block_steps, n_blocks=n_blocks, dtype=dtype, checkpoint=checkpoint)
 
 
 def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: float | None = None,
@@ -241,17 +378,17 @@ def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: flo
     if n_blocks < 1:
         raise ValueError(f"scenario {scenario.name!r}: duration {scenario.duration_s} s is shorter than one block")
     per_design = [_pad(jnp.broadcast_to(jnp.asarray(x, dtype), (n,)), pad) for x in
-                  (scenario.soc0, scenario.v0, scenario.pedal, scenario.steer_amplitude)]
+                  (scenario.soc0, scenario.v0, scenario.pedal, scenario.steer_amplitude,
+                   scenario.reference_amplitude)]
     if sharding is not None:
         per_design = [jax.device_put(x, sharding) for x in per_design]
     trace = jnp.asarray(scenario.trace, dtype)
     profile = jnp.asarray(scenario.steer_profile, dtype)
     static_part = scenario.replace(trace=None, soc0=None, v0=None, pedal=None, steer_profile=None,
-                                   steer_amplitude=None)
+                                   steer_amplitude=None, reference_amplitude=None)
     fn = _compiled((scenario.name, scenario.kind, scenario.duration_s, trace.shape, profile.shape), dt, block_steps,
                    n_blocks, dtype)
-    soc0, v0, pedal, steer_amp = per_design
-    out, logs = fn(batch, trace, profile, soc0, v0, pedal, steer_amp, scen=static_part)
+    out, logs = fn(batch, trace, profile, *per_design, scen=static_part)
     out = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64)[:n], out)
     logs = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], logs)
     metrics = _metrics(scenario, out, logs, dt, blocks_per_s, n)
@@ -308,7 +445,7 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
     flags = np.where(out["finite"] > 0.5, 0, FLAGS["nan_inf"])
     oob = ((mon.p_acc_max > 1.05 * out["p_max"]) | (mon.soc_volume_min < 0.0)
            | (mon.p_res_min < 0.98 * out["p_lp_pre"]) | (mon.t_gas_min < 150.0) | (mon.t_gas_max > 600.0)
-           | (mon.v_min < -0.5))
+           | ((mon.v_min < -0.5) & (scen.kind != "maneuver")))       # a spun-out maneuver is a result, not a fault
     flags = flags | np.where(oob & (out["hybrid"] > 0.5), FLAGS["out_of_bounds"], 0)
     nan = np.full(n, np.nan)
     if scen.kind == "cycle":
@@ -333,5 +470,29 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
                 m[names[round(target, 6)]] = tc[:, j]
         if scen.targets_mps:
             flags = flags | np.where(np.all(np.isfinite(tc), axis=1), 0, FLAGS["target_not_reached"])
+    if scen.kind == "maneuver":
+        m.update(_maneuver_metrics(out, mon))
     m["flags"] = flags.astype(np.int64)
     return m
+
+
+def _maneuver_metrics(out, mon) -> dict:
+    mm = mon.maneuver
+    peak = np.where(mm.found > 0.5, mm.peak, np.where(mm.s_max > 0.0, mm.r_max, np.nan))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1, r175 = mm.r_1s / peak, mm.r_175s / peak
+    direction = np.where(out["steer_amp"] >= 0.0, 1.0, -1.0)
+    amp = np.abs(out["steer_amp"]) * 180.0 / np.pi
+    ref = out["ref_amp"] * 180.0 / np.pi
+    disp = direction * (mm.y_107 - mm.y_bos)
+    stable = (r1 <= 0.35) & (r175 <= 0.20)
+    need = np.where(out["gvwr"] <= 3500.0, 1.83, 1.52)
+    disp_rule = np.isfinite(ref) & (amp >= 5.0 * ref - 1e-6)
+    passed = stable & (~disp_rule | (disp >= need))
+    return {"amplitude_deg": amp, "direction": direction, "yaw_peak_rad_s": peak, "yaw_ratio_1s": r1,
+            "yaw_ratio_175s": r175, "lateral_disp_m": disp, "yaw_stable": stable, "pass": passed,
+            "peak_side_slip_deg": np.degrees(mm.beta_max), "speed_loss_kmh": (out["v0"] - mon.v_min) * 3.6,
+            "wheel_lift_s": mm.lifted_s, "wheel_lift": mm.lifted_s > 0.0, "mz_cmd_max_knm": mm.mz_abs_max / 1e3,
+            "mz_wheel_max_knm": mm.mz_wheel_max / 1e3,
+            "int_yaw_error2": mm.err2, "int_side_slip2": mm.beta2, "int_mz2": mm.mz2 / 1e6,
+            "int_speed_loss_m": mm.speed_loss}

@@ -19,16 +19,21 @@ engine kinetic energy) + every loss; the residual is reported, not forced to zer
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from . import vehicle as veh
+from .components import chassis as ch
 from .components import engine as eng
+from .components import tire as ty
 from .components import gas_accumulator as gas
 from .components import line as ln
 from .components import pump_motor as pm
 from .control import allocation as alloc
 from .control.driver import DriverState, driver_init, driver_pedal, road_load
 from .control.power_management import PMState, pm_init, pm_step
+from .control import vsc as vsc_mod
 from .design import Design, resolve
 from .numerics import smooth_step
 from .params import pytree_dataclass, state, static
@@ -74,6 +79,7 @@ class TruckState:
     pm: PMState = state("power-management thermostat latch")
     q_pm: jnp.ndarray = state("previous step's wheel P/M flows per group (line drops)", "m^3/s")
     q_pump: jnp.ndarray = state("previous step's engine pump flow drawn from HP (< 0 delivering)", "m^3/s")
+    vsc: vsc_mod.VSCState = state("stability controller (PID) state (unused on the straight step)")
 
 
 @pytree_dataclass
@@ -84,6 +90,8 @@ class TruckInputs:
     pedal: jnp.ndarray = state("prescribed pedal in [-1, 1] (used where use_pedal = 1)", "-")
     use_pedal: jnp.ndarray = state("1: the prescribed pedal drives; 0: the driver follows the trace", "-")
     steer: jnp.ndarray = state("front road-wheel angle (full step only)", "rad")
+    freeze_pedal: jnp.ndarray = dataclasses.field(default=0.0, metadata=dict(
+        kind="state", unit="-", doc="1: the driver holds its last pedal (maneuvers: throttle held); default 0"))
 
 
 @pytree_dataclass
@@ -138,6 +146,13 @@ class StepLog:
     x: jnp.ndarray = state("ground position X", "m")
     y: jnp.ndarray = state("ground position Y", "m")
     gear: jnp.ndarray = state("gear (conventional baseline; 0 for the hybrid)", "-")
+    yaw_ref: jnp.ndarray = state("VSC reference yaw rate (0 on the straight step)", "rad/s")
+    mz_cmd: jnp.ndarray = state("VSC corrective yaw moment command (0 when off or straight)", "N m")
+    mz_wheel: jnp.ndarray = state("yaw moment of the wheel torques (gear minus friction brake) at the tyre radius, "
+                                  "steer neglected: what the actuators apply", "N m")
+    side_slip: jnp.ndarray = state("body side-slip angle arctan(Vy/Vx) (0 on the straight step)", "rad")
+    lifted: jnp.ndarray = state("1 where a wheel of the group is lifted", "-")
+    lateral_acceleration: jnp.ndarray = state("a_y = sum Fy_body/m (0 on the straight step)", "m/s^2")
 
 
 def _arr(t, dtype):
@@ -181,7 +196,7 @@ def initial_state(pp: Prepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32)
     acc = gas.GasState(oil_volume=jnp.asarray(acc.oil_volume, dtype), dtemp=z + acc.dtemp)
     return TruckState(vehicle=vs, x_pm=jnp.zeros((n,), dtype), x_pump=z, engine=eng.init_state(d.engine, dtype=dtype),
                       acc=acc, res_dtemp=z, driver=driver_init(dtype), pm=pm_init(soc0, d.power, dtype),
-                      q_pm=jnp.zeros((n,), dtype), q_pump=z)
+                      q_pm=jnp.zeros((n,), dtype), q_pump=z, vsc=vsc_mod.vsc_init(dtype))
 
 
 def summary(pp: Prepared, s: TruckState):
@@ -245,7 +260,8 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     t_drive_max = jnp.sum(mult * driven * gear * eta_g * t_pm_full) * drive_fade
     t_brake_ref = mass * g * radius                                           # pedal -1: 1 g of braking
     drv_state, pedal = driver_pedal(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, u.pedal, u.use_pedal, pp.m_eff,
-                                    road_load(p_v.chassis, v), t_drive_max, t_brake_ref, radius, dt)
+                                    road_load(p_v.chassis, v), t_drive_max, t_brake_ref, radius, dt,
+                                    u.freeze_pedal)
     t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
 
     # --- allocation and hydraulic-first braking
@@ -269,6 +285,10 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     engaged = driven
     if d.allocation.loss_minimising:
         t_wheel_pm, engaged = _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_pm, dp_w)
+    vsc_state, yaw_ref, mz_cmd = s.vsc, jnp.zeros_like(v), jnp.zeros_like(v)
+    if not groups.straight:
+        vsc_state, yaw_ref, mz_cmd, t_wheel_pm, friction = _stability(
+            d, pp, s, u, t_wheel_pm, friction, driven * gear * eta_g * t_pm_full, -regen_cap * availability, dt)
     _, x_cmd = pm_command(t_wheel_pm)
     x_pm = pm.actuator_step(d.wheel_pm, s.x_pm, x_cmd, dt) * driven
     wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, dp_w, pp.wheel_pm)
@@ -315,10 +335,14 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
         vin = veh.StraightInputs(t_pm=t_pm, brake=friction)
         vs, vo = veh.vehicle_step_straight(pp.vehicle, s.vehicle, vin, dt)
         yaw, vy, xg, yg = jnp.zeros_like(v), jnp.zeros_like(v), vs.x, jnp.zeros_like(v)
+        mz_wheel, side_slip, ay = jnp.zeros_like(v), jnp.zeros_like(v), jnp.zeros_like(v)
     else:
         vin = veh.VehicleInputs(steer=u.steer, t_pm=t_pm, brake=friction)
         vs, vo = veh.vehicle_step(pp.vehicle, s.vehicle, vin, dt)
         yaw, vy, xg, yg = vs.r, vs.vy, vs.x, vs.y
+        mz_wheel = jnp.sum(vsc_mod.arms(pp.vehicle.chassis.track) * (vo.t_gear - vo.t_brake)) / radius
+        side_slip = jnp.arctan(vs.vy / jnp.maximum(jnp.abs(vs.vx), 0.5))
+        ay = vo.ay
 
     # --- energy of every audit term over the step
     fuel_energy = fuel * e.lhv
@@ -344,10 +368,40 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
         p_res=res_out.pressure, t_gas=acc_out.temperature, engine_on=on, engine_speed=es.omega,
         engine_torque=torque_brake, engine_power=torque_brake * omega_e_mid, engine_power_cmd=p_cmd * on,
         acc_power=-q_out * acc.pressure, pedal=pedal, pm_torque=t_pm, x_pm=x_pm, brake_torque=vo.t_brake,
-        yaw_rate=yaw, lateral_velocity=vy, x=xg, y=yg, gear=jnp.zeros_like(v))
+        yaw_rate=yaw, lateral_velocity=vy, x=xg, y=yg, gear=jnp.zeros_like(v), yaw_ref=yaw_ref, mz_cmd=mz_cmd,
+        mz_wheel=mz_wheel, side_slip=side_slip, lifted=vo.lifted, lateral_acceleration=ay)
     new = TruckState(vehicle=vs, x_pm=x_pm, x_pump=x_pump, engine=es, acc=acc_new, res_dtemp=res_new.dtemp,
-                     driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p)
+                     driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p, vsc=vsc_state)
     return new, en, log
+
+
+def _stability(d, pp, s, u, t_wheel, brake, t_hi, t_lo, dt):
+    """Yaw-rate stability control on the full step (SPEC §4): the reference, the PID moment, then either the
+    hydrostatic distribution on the wheel P/M torques (wheel torque, N m) or the brake-based ESC on the friction
+    brakes, by the design's ``vsc.controller`` (0 none, 1 hydrostatic, 2 brakes; blended by exact 0/1 weights).
+    Measurements are the start-of-step states; normal loads the vehicle model's from the last accelerations.
+    Returns (state, r_ref, Mz_cmd, wheel torques, brake torques)."""
+    p, pv, vs = d.vsc, pp.vehicle, s.vehicle
+    cp, tp = pv.params.chassis, pv.params.tire
+    cd = pv.chassis
+    mu = tp.mu_road
+    r_ref = vsc_mod.reference_yaw_rate(p, vs.vx, u.steer, cp.wheelbase, mu, cp.g)
+    mode = vsc_mod.one_hot(p.controller, len(vsc_mod.CONTROLLERS), t_wheel.dtype)
+    new, mz = vsc_mod.pid_step(p, s.vsc, r_ref - vs.r, vs.vx, dt)
+    mz = mz * (1.0 - mode[0])
+    fz = ch.normal_loads(cd, vs.ax, vs.ay)
+    fy = cp.mass * vs.ay * fz / jnp.maximum(jnp.sum(fz), 1.0)
+    reserve = vsc_mod.friction_reserve(p, fz, fy, mu)
+    t_hyd = vsc_mod.distribute(p, mz * mode[1], t_wheel, reserve, t_lo, t_hi, cd.track, tp.radius,
+                               has_pm(d, FULL, t_wheel.dtype))
+    d_l, d_r = ch.steer_angles(cd, u.steer)
+    ang = jnp.concatenate([jnp.stack([d_l, d_r]), jnp.zeros((2,), t_wheel.dtype)])
+    vx_b, vy_b = ch.wheel_velocities(cd, vs.vx, vs.vy, vs.r)
+    vx_w, vy_w = ch.to_wheel_frame(vx_b, vy_b, jnp.cos(ang), jnp.sin(ang))
+    kappa, _ = ty.slip(vx_w, vy_w, vs.omega, tp.radius, tp.v_eps)
+    t_esc = vsc_mod.brake_esc(p, mz, vs.r, kappa, reserve, cd.track, tp.radius) * mode[2]
+    t_hyd = jnp.where(mode[1] > 0.5, t_hyd, t_wheel)
+    return new, r_ref, mz, t_hyd, brake + t_esc
 
 
 def _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_pm, dp_w):

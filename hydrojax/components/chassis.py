@@ -47,6 +47,8 @@ _YAW_INDEX = 0.88     # Izz = 0.88 m l_f l_r: dynamic index of the NHTSA-measure
 class ChassisParams:
     """Body parameters (SPEC §6 defaults). Front/rear splits are fractions of the total carried by the front."""
     mass: float = param(3629.0, "kg", 1500.0, 8000.0, "vehicle mass (8000 lb GVW; paper §4.1)")
+    gvwr: float = param(3629.0, "kg", 1000.0, 10000.0, "gross vehicle weight rating (FMVSS 126 displacement criterion: "
+                                                     "1.83 m up to 3500 kg, 1.52 m above)")
     weight_front: float = param(0.55, "-", 0.3, 0.7, "static weight fraction on the front axle (paper §4.3)")
     wheelbase: float = param(3.67, "m", 2.5, 4.5, "wheelbase L (2009 F-150)")
     track_front: float = param(1.70, "m", 1.3, 2.1, "front track T_f (approximate)")

@@ -24,10 +24,11 @@ class DriverParams:
 @pytree_dataclass
 class DriverState:
     integral: jnp.ndarray   # m, integrated speed error
+    pedal: jnp.ndarray      # -, the last pedal (held while the driver is told to freeze it)
 
 
 def driver_init(dtype=jnp.float32) -> DriverState:
-    return DriverState(integral=jnp.zeros((), dtype))
+    return DriverState(integral=jnp.zeros((), dtype), pedal=jnp.zeros((), dtype))
 
 
 def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, dt):
@@ -37,7 +38,7 @@ def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, dt):
     err = v_ref_now - v
     a_dem = a_ff + p.kp * err + p.ki * s.integral
     integral = jnp.clip(s.integral + err * dt, -p.integral_limit, p.integral_limit)
-    return DriverState(integral=integral), a_dem
+    return DriverState(integral=integral, pedal=s.pedal), a_dem
 
 
 def road_load(chassis, v):
@@ -47,18 +48,19 @@ def road_load(chassis, v):
 
 
 def driver_pedal(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, pedal_cmd, use_pedal, m_eff, f_resist,
-                 t_drive_max, t_brake_ref, radius, dt):
+                 t_drive_max, t_brake_ref, radius, dt, freeze=0.0):
     """The pedal in [-1, 1] and the new driver state.
 
     The demanded acceleration becomes a wheel-torque demand with the truck's own effective mass and road load; the
     pedal is its fraction of what the drive can give now (``t_drive_max``, N m at the wheels) or, braking, of
     ``t_brake_ref``. Where ``use_pedal`` > 0.5 the prescribed ``pedal_cmd`` drives and the driver is frozen. The
-    integrator is held while the pedal is at a stop and the error would wind it further (anti-windup).
+    integrator is held while the pedal is at a stop and the error would wind it further (anti-windup). Where
+    ``freeze`` > 0.5 the last pedal is held (a maneuver driver keeping the throttle steady) and the state with it.
     """
     new, a_dem = driver_step(p, s, v, v_ref_now, v_ref_ahead, dt)
     t_dem = (m_eff * a_dem + f_resist) * radius
     pedal = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
     err = v_ref_now - v
-    hold = ((pedal > 1.0) & (err > 0.0)) | ((pedal < -1.0) & (err < 0.0)) | (use_pedal > 0.5)
-    new = DriverState(integral=jnp.where(hold, s.integral, new.integral))
-    return new, jnp.where(use_pedal > 0.5, pedal_cmd, jnp.clip(pedal, -1.0, 1.0))
+    hold = ((pedal > 1.0) & (err > 0.0)) | ((pedal < -1.0) & (err < 0.0)) | (use_pedal > 0.5) | (freeze > 0.5)
+    pedal = jnp.where(use_pedal > 0.5, pedal_cmd, jnp.where(freeze > 0.5, s.pedal, jnp.clip(pedal, -1.0, 1.0)))
+    return DriverState(integral=jnp.where(hold, s.integral, new.integral), pedal=pedal), pedal

@@ -1,8 +1,10 @@
 """Reproduce the paper's fuel-economy results (Table 1, Fig. 6) on every comparison basis: ``reports/paper/``.
 
-Usage: ``python -m hydrojax.reports.paper [--out reports/paper] [--dt 0.01]``. Writes ``table1.csv``, ``table1.md``
-(beside the paper's figures, with the sensitivity runs that explain each gap), ``fig6.png`` (speed and SOC, engine
-and accumulator power, P/M torques for 2 vs 4 motors, engine operating points on the fuel map) and ``run.json``.
+Usage: ``python -m hydrojax.reports.paper [--out reports/paper] [--dt 0.01] [--only table1|fmvss126]``. Writes
+``table1.csv``, ``table1.md`` (beside the paper's figures, with the sensitivity runs that explain each gap),
+``fig6.png`` (speed and SOC, engine and accumulator power, P/M torques for 2 vs 4 motors, engine operating points on
+the fuel map), the handling result of :mod:`hydrojax.reports.fmvss126` (``fmvss126.csv``, ``fmvss126.md``,
+``fig7.png``, ``fig8.png``) and ``run.json``.
 Definitions (SPEC §7): ``improvement_paper_style_pct`` = raw MPG / EPA label - 1; ``improvement_vs_epa_label_pct``
 = label-adjusted MPG / EPA label - 1; ``improvement_vs_baseline_pct`` = raw MPG / conventional-like raw MPG - 1.
 """
@@ -232,6 +234,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.paper", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join("reports", "paper"))
     ap.add_argument("--dt", type=float, default=None, help="step (s); default hydrojax.DEFAULT_DT")
+    ap.add_argument("--only", choices=("table1", "fmvss126"), default=None,
+                    help="write only the fuel-economy part (table1, fig6) or only the handling part (fmvss126, "
+                         "fig7, fig8); default both")
     args = ap.parse_args(argv)
     import pandas as pd
 
@@ -239,22 +244,36 @@ def main(argv=None) -> int:
     dt = hj.DEFAULT_DT if args.dt is None else args.dt
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
-    print("Table 1: 2 conventional + 6 hybrid designs on UDDS and HWFET ...", flush=True)
-    rows, t_table = table1(dt)
-    print("sensitivity runs ...", flush=True)
-    sens = sensitivities(dt)
-    print("Fig. 6 ...", flush=True)
-    fig = fig6(args.out, dt)
-    conv_check = [(r["cycle"], r["mpg_raw"], r["mpg_label"]) for r in rows if r["layout"] == "conventional"]
-    df = pd.DataFrame(rows, columns=COLUMNS)
-    for name, text in (("table1.csv", df.to_csv(index=False, float_format="%.4f")),
-                       ("table1.md", render_md(rows, sens, conv_check))):
-        write_atomic(os.path.join(args.out, name), text)
-    run = dict(commit=_commit(), dt_s=dt, table1_s=round(t_table, 2), total_s=round(time.perf_counter() - t0, 2),
-               figures=[os.path.basename(fig)])
-    with open(os.path.join(args.out, "run.json"), "w", encoding="utf-8") as f:
-        json.dump(run, f, indent=1)
-    print(f"wrote {args.out}/table1.csv, table1.md, {os.path.basename(fig)}, run.json in {run['total_s']:.0f} s")
+    run_path = os.path.join(args.out, "run.json")
+    run = {}
+    if os.path.exists(run_path):
+        with open(run_path, encoding="utf-8") as f:
+            run = json.load(f)
+    run.update(commit=_commit(), dt_s=dt)
+    written = []
+    if args.only in (None, "table1"):
+        print("Table 1: 2 conventional + 6 hybrid designs on UDDS and HWFET ...", flush=True)
+        rows, t_table = table1(dt)
+        print("sensitivity runs ...", flush=True)
+        sens = sensitivities(dt)
+        print("Fig. 6 ...", flush=True)
+        fig = fig6(args.out, dt)
+        conv_check = [(r["cycle"], r["mpg_raw"], r["mpg_label"]) for r in rows if r["layout"] == "conventional"]
+        df = pd.DataFrame(rows, columns=COLUMNS)
+        for name, text in (("table1.csv", df.to_csv(index=False, float_format="%.4f")),
+                           ("table1.md", render_md(rows, sens, conv_check))):
+            write_atomic(os.path.join(args.out, name), text)
+        run.update(table1_s=round(t_table, 2), figures=[os.path.basename(fig)])
+        written += ["table1.csv", "table1.md", os.path.basename(fig)]
+    if args.only in (None, "fmvss126"):
+        from . import fmvss126
+        print("FMVSS 126: slowly increasing steer, then the sine-with-dwell series ...", flush=True)
+        info = fmvss126.write(args.out, dt)
+        run["fmvss126"] = info
+        written += ["fmvss126.csv", "fmvss126.md"] + info["figures"]
+    run["total_s"] = round(time.perf_counter() - t0, 2)
+    write_atomic(run_path, json.dumps(run, indent=1))
+    print(f"wrote {', '.join(written)}, run.json in {args.out} ({run['total_s']:.0f} s)")
     return 0
 
 

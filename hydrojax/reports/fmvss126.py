@@ -1,0 +1,283 @@
+"""The paper's second result (SPEC §7, Figs. 7 and 8): FMVSS 126 sine with dwell for the default truck without
+stability control, with the hydrostatic VSC under each torque distribution, and with brake-based ESC; written by
+``python -m hydrojax.reports.paper`` as ``fmvss126.csv``, ``fmvss126.md``, ``fig7.png`` and ``fig8.png``.
+
+Every amplitude of the series (from the truck's own A) in both directions, on mu 0.9 and 0.5, with the driver holding
+the entry throttle (the paper's 80 km/h) and coasting (FMVSS), all in batched runs.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pandas as pd
+
+from ..fileio import write_atomic
+
+COLUMNS = ["controller", "strategy", "mu_road", "driver", "amplitude_deg", "direction", "yaw_ratio_1s",
+           "yaw_ratio_175s", "lateral_disp_m", "yaw_stable", "pass", "energy_recovered_kj", "brake_energy_kj",
+           "speed_loss_kmh", "wheel_lift", "peak_side_slip_deg", "mz_cmd_max_knm", "mz_wheel_max_knm", "engine_starts",
+           "soc_end", "p_acc_max_mpa", "flags"]
+MUS = (0.9, 0.5)
+DRIVERS = ("hold", "coast")
+
+
+def configurations():
+    """(controller, strategy) pairs: none, the hydrostatic VSC with each strategy, brake ESC."""
+    from ..control.vsc import STRATEGIES
+    return [("none", "none")] + [("vsc", s) for s in STRATEGIES] + [("brake_esc", "none")]
+
+
+def _design(base, controller, strategy, mu):
+    from ..control.vsc import CONTROLLERS, STRATEGIES
+    st = STRATEGIES.index(strategy) if strategy in STRATEGIES else 0
+    return base.replace(**{"vsc.controller": float(CONTROLLERS.index(controller)), "vsc.strategy": float(st),
+                           "vehicle.tire.mu_road": float(mu)})
+
+
+def run_table(dt):
+    """Identify A and K_us (mu 0.9, VSC off), then every run. Returns (frame, info)."""
+    import hydrojax as hj
+    from .. import handling
+    base = hj.paper_design()
+    t0 = time.perf_counter()
+    ident = handling.identify([base], dt=dt)
+    a_ref, k_us = float(ident["a_ref_deg"][0]), float(ident["k_us_rad_per_g"][0])
+    base = base.replace(**{"vsc.k_us": k_us})
+    t_ident = time.perf_counter() - t0
+    cfgs = [(c, s, mu) for mu in MUS for c, s in configurations()]
+    designs = [_design(base, c, s, mu) for c, s, mu in cfgs]
+    frames = []
+    t1 = time.perf_counter()
+    for driver in DRIVERS:
+        f, _ = handling.fmvss_series(designs, a_ref, driver=driver, dt=dt)
+        f["controller"] = [cfgs[i][0] for i in f["design"]]
+        f["strategy"] = [cfgs[i][1] for i in f["design"]]
+        f["mu_road"] = [cfgs[i][2] for i in f["design"]]
+        f["driver"] = driver
+        frames.append(f)
+    f = pd.concat(frames, ignore_index=True)
+    t_series = time.perf_counter() - t1
+    f["direction"] = np.where(f["direction"] > 0, "left", "right")
+    f["energy_recovered_kj"] = f["regen_kj"]
+    f["brake_energy_kj"] = f["brake_kj"]
+    f["p_acc_max_mpa"] = f["p_acc_max_pa"] / 1e6
+    info = dict(a_ref_deg=a_ref, k_us_rad_per_g=k_us, max_ay_g=float(ident["max_ay_g"][0]),
+                identify_s=round(t_ident, 2), series_s=round(t_series, 2), runs=int(len(f)))
+    return f, info
+
+
+def authority(dt):
+    """Yaw-moment authority (kN m) of the hydrostatic strategies against braking one outer front wheel, from the
+    model's own numbers: P/M torque at x = 1 at the HP-LP pressure difference, through the gear, at the tyre radius,
+    for one-side reduction from the held cruise torque, at the run's start pressure and at 40 MPa; and the ESC's
+    outer-front brake force at the friction limit of that wheel's quasi-static load at 0.6 g."""
+    import hydrojax as hj
+    from ..components import chassis as ch
+    from ..components import gas_accumulator as gas
+    from ..truck import prepare, FULL
+    d = hj.paper_design()
+    pp = prepare(d, FULL)
+    p_hp = float(gas.observe(d.accumulator, pp.acc, gas.initial_state(d.accumulator, pp.acc, 0.6)).pressure)
+    p_lp = float(d.reservoir.p_precharge) * 1.3
+    cd = pp.vehicle.chassis
+    gear, eta = float(d.vehicle.wheel.gear_ratio), float(d.vehicle.wheel.gear_efficiency)
+    radius = float(d.vehicle.tire.radius)
+    track = 0.5 * (float(d.vehicle.chassis.track_front) + float(d.vehicle.chassis.track_rear))
+    disp = float(d.wheel_pm.displacement) / (2 * np.pi)
+
+    def one_side(p_hp_):
+        t_pump = gear * disp * (p_hp_ - p_lp) / eta           # wheel torque a pumping P/M absorbs at x = 1
+        return 2.0 * (t_pump / radius) * track / 2.0 / 1e3   # two wheels of one side, arm T/2
+
+    fz = np.asarray(ch.normal_loads(cd, 0.0, -0.6 * 9.80665))   # right turn at 0.6 g: the left (outer) is loaded
+    mu = float(d.vehicle.tire.mu_road)
+    fy = 0.6 * 9.80665 * float(d.vehicle.chassis.mass) * fz / fz.sum()
+    fx_brake = np.sqrt(np.maximum((mu * fz) ** 2 - fy ** 2, 0.0))
+    esc = fx_brake[0] * track / 2.0 / 1e3
+    esc_lock = mu * fz[0] * track / 2.0 / 1e3
+    return dict(p_hp_mpa=p_hp / 1e6, one_side_knm=one_side(p_hp), one_side_40mpa_knm=one_side(40e6),
+                both_sides_knm=2 * one_side(p_hp), esc_outer_front_knm=esc, esc_outer_front_no_cornering_knm=esc_lock,
+                fz_outer_front_n=float(fz[0]))
+
+
+def closing_runs(dt, a_ref):
+    """What closes the gap: the reduce_one_side VSC with more pressure (a higher pre-charge, so the same SOC 0.6 sits
+    at a higher pressure; a higher SOC instead runs into the full-accumulator regeneration fade), with twice the
+    wheel P/M displacement, and both. Left-first runs. Returns a frame of runs."""
+    import hydrojax as hj
+    from .. import handling
+    from ..design import resolve
+    base = _design(hj.paper_design(), "vsc", "reduce_one_side", 0.9)
+    big = base.replace(**{"wheel_pm.displacement": 2.0 * float(base.wheel_pm.displacement), "wheel_pm.speed_rated":
+                          None})
+    out = []
+    hp = base.replace(**{"accumulator.p_precharge": 20e6})
+    both = big.replace(**{"accumulator.p_precharge": 20e6})
+    for name, d, soc0 in (("default (55 cc, pre-charge 13 MPa)", base, 0.6),
+                          ("pre-charge 20 MPa (higher pressure at SOC 0.6)", resolve(hp), 0.6),
+                          ("2 x displacement (110 cc)", resolve(big), 0.6),
+                          ("110 cc and pre-charge 20 MPa", resolve(both), 0.6)):
+        f, _ = handling.fmvss_series([d], a_ref, directions=(1.0,), soc0=soc0, dt=dt)
+        f["variant"] = name
+        out.append(f)
+    return pd.concat(out, ignore_index=True)
+
+
+def _count(f, col):
+    return f"{int(f[col].sum())}/{len(f)}"
+
+
+def render_md(f: pd.DataFrame, info, auth, closing) -> str:
+    L = ["# FMVSS 126 sine with dwell: hydrostatic VSC vs brake ESC vs none", "",
+         "Generated by `python -m hydrojax.reports.paper` (module `hydrojax.reports.fmvss126`); every number below is "
+         "read from `fmvss126.csv` in this folder. Full 7-DOF truck, dt = 10 ms, float32, 80 km/h entry, start SOC "
+         "0.6, engine off at the start. FMVSS 126 defines an ESC system by its use of brakes, so the hydrostatic VSC "
+         "can *meet the sine-with-dwell performance criteria*, not *comply*.", "",
+         f"Reference angle from the truck's own slowly increasing steer (VSC off, 13.5 deg/s at 80 km/h): "
+         f"**A = {info['a_ref_deg']:.1f} deg** (handwheel at 0.3 g on the least-squares line over 0.1-0.375 g), "
+         f"understeer gradient **K_us = {info['k_us_rad_per_g'] * 1e3:.2f} mrad/g** "
+         f"({np.degrees(info['k_us_rad_per_g']):.2f} deg/g; the reference model uses it, clamped at vsc.k_us_min), "
+         f"highest a_y reached {info['max_ay_g']:.2f} g. The series: 1.5A, 2A, ... up to 270 deg "
+         f"({int(f['amplitude_deg'].nunique())} amplitudes) x 2 directions.", "",
+         "Drivers: `hold` = the driver holds 80 km/h up to the steer and keeps that throttle through the maneuver "
+         "(our reading of the paper's 'holding 80 km/h'; a closed-loop speed PI that keeps chasing 80 km/h floors "
+         "the pedal against the scrub speed loss and drains the accumulator, SOC 0.6 -> 0.3 with an engine start "
+         "within 3 s at 3.5A, so that option, `speed_pi`, is available but not the default); `coast` = throttle "
+         "released, no regeneration (FMVSS).", "",
+         "## Runs meeting the criteria", "",
+         "yaw_stable = both yaw-rate ratios (<= 0.35 at COS + 1 s, <= 0.20 at COS + 1.75 s); pass = yaw_stable and, "
+         "from 5A up, lateral displacement >= 1.52 m at BOS + 1.07 s (GVWR 3629 kg > 3500 kg).", "",
+         "| driver | mu | controller | strategy | yaw_stable | pass | largest amplitude passing every run up to it (deg) "
+         "| mean energy recovered (kJ) | mean brake energy (kJ) | mean speed loss (km/h) | engine starts |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (drv, mu, c, s), g in f.groupby(["driver", "mu_road", "controller", "strategy"], sort=False):
+        ok = g.groupby("amplitude_deg")["pass"].all().sort_index()
+        first_fail = ok[~ok].index.min() if (~ok).any() else None
+        upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
+        upto = "none" if upto is None or (isinstance(upto, float) and np.isnan(upto)) else f"{upto:.0f}"
+        L.append(f"| {drv} | {mu} | {c} | {s} | {_count(g, 'yaw_stable')} | {_count(g, 'pass')} | {upto} | "
+                 f"{g['energy_recovered_kj'].mean():.1f} | {g['brake_energy_kj'].mean():.1f} | "
+                 f"{g['speed_loss_kmh'].mean():.1f} | {int(g['engine_starts'].sum())} |")
+    h = f[(f.driver == "hold") & (f.mu_road == 0.9)]
+    L += ["", "## Which runs pass, per strategy (hold, mu 0.9)", ""]
+    for (c, s), g in h.groupby(["controller", "strategy"], sort=False):
+        fails = g[~g["pass"]]
+        txt = ("all pass" if fails.empty else "fails at " + ", ".join(
+            f"{a:.0f}{'L' if d == 'left' else 'R'}" for a, d in zip(fails.amplitude_deg, fails.direction)))
+        L.append(f"- **{c} / {s}**: {txt}")
+    L += ["", "## Yaw-moment authority: why the hydrostatic VSC falls short at the largest amplitudes", "",
+          f"From the model's numbers (HP {auth['p_hp_mpa']:.1f} MPa at SOC 0.6, 55 cc/rev, gear 4.00, R = 0.39 m, "
+          f"T = 1.70 m): one-side reduction, both P/Ms of a side pumping at x = 1, gives at most "
+          f"**{auth['one_side_knm']:.1f} kN m** (plus the held cruise torque); the same at 40 MPa "
+          f"**{auth['one_side_40mpa_knm']:.1f} kN m**; one side pumping and the other motoring (equal_opposite at "
+          f"the limit) **{auth['both_sides_knm']:.1f} kN m**. Braking the outer front wheel: "
+          f"**{auth['esc_outer_front_knm']:.1f} kN m** within its friction circle at 0.6 g "
+          f"({auth['esc_outer_front_no_cornering_knm']:.1f} kN m if it gave up all its cornering force; "
+          f"Fz = {auth['fz_outer_front_n'] / 1e3:.1f} kN). The paper's estimates: ~3 kN m at 17.6 MPa, 7 kN m at "
+          "40 MPa, 5-6 kN m for one braked outer front wheel (SPEC §7).", "",
+          "Measured peak yaw moment the actuators apply (`mz_wheel_max_knm`: wheel torques, P/M through the gear "
+          "minus friction brakes, at the tyre radius; hold, mu 0.9), median over the runs from 4A up:", ""]
+    big = h[h.amplitude_deg >= 4 * info["a_ref_deg"] - 1e-6]
+    for (c, s), g in big.groupby(["controller", "strategy"], sort=False):
+        L.append(f"- {c} / {s}: {g['mz_wheel_max_knm'].median():.1f} kN m (command peak "
+                 f"{g['mz_cmd_max_knm'].median():.1f} kN m)")
+    L += ["", "What closes it (reduce_one_side, left-first runs, hold, mu 0.9):", "",
+          "| variant | pass | largest amplitude passing every run up to it (deg) | peak Mz_wheel median (kN m) |",
+          "|---|---|---|---|"]
+    for name, g in closing.groupby("variant", sort=False):
+        ok = g.set_index("amplitude_deg")["pass"].sort_index()
+        first_fail = ok[~ok].index.min() if (~ok).any() else None
+        upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
+        upto = "none" if upto is None or (isinstance(upto, float) and np.isnan(upto)) else f"{upto:.0f}"
+        L.append(f"| {name} | {_count(g, 'pass')} | {upto} | {g['mz_wheel_max_knm'].median():.1f} |")
+    L += ["", "## Energy (hold, mu 0.9)", ""]
+    for (c, s), g in h.groupby(["controller", "strategy"], sort=False):
+        L.append(f"- {c} / {s}: recovered {g['energy_recovered_kj'].min():.0f}-{g['energy_recovered_kj'].max():.0f} "
+                 f"kJ, friction brakes {g['brake_energy_kj'].min():.1f}-{g['brake_energy_kj'].max():.1f} kJ, "
+                 f"speed loss {g['speed_loss_kmh'].min():.1f}-{g['speed_loss_kmh'].max():.1f} km/h, SOC at the end "
+                 f"{g['soc_end'].min():.3f}-{g['soc_end'].max():.3f}, engine starts {int(g['engine_starts'].sum())}")
+    L += ["", "Figures: `fig7.png` (yaw rate against the reference and side-slip, with and without VSC and with brake "
+          "ESC), `fig8.png` (engine power, HP pressure, SOC, accumulator power and the four P/M torques through the "
+          "hydrostatic VSC run).", ""]
+    return "\n".join(L)
+
+
+def figures(out_dir, dt, a_ref, amplitude_deg):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import hydrojax as hj
+    from ..scenarios import sine_with_dwell
+    base = hj.paper_design()
+    labels = [("none", "none"), ("vsc", "reduce_one_side"), ("brake_esc", "none")]
+    ds = [_design(base, c, s, 0.9) for c, s in labels]
+    sc = sine_with_dwell(amplitude_deg, 1.0, reference_deg=a_ref)
+    _, h = hj.simulate(sc, ds, dt=dt, log_every=dt)
+    t = h["time_s"] - sc.steer_start_s
+    fig, ax = plt.subplots(1, 2, figsize=(13, 4.5))
+    colors = ("k", "b", "r")
+    for i, (c, s) in enumerate(labels):
+        name = c if s == "none" else f"{c} ({s})"
+        ax[0].plot(t, h["yaw_rate"][i], colors[i], lw=1.2, label=f"yaw rate, {name}")
+        ax[0].plot(t, h["yaw_ref"][i], colors[i] + ":", lw=0.9, label=f"reference, {name}")
+        ax[1].plot(t, np.degrees(h["side_slip"][i]), colors[i], lw=1.2, label=name)
+    ax[0].set_ylim(-1.2, 1.2)
+    ax[1].set_ylim(-60, 60)
+    for a in ax:
+        a.axvline(1.9286, color="0.6", lw=0.7)
+        a.set_xlabel("time from the start of steer (s)")
+    ax[0].set_ylabel("yaw rate (rad/s)"); ax[0].legend(fontsize=7); ax[1].legend(fontsize=8)
+    ax[1].set_ylabel("side-slip angle (deg)")
+    ax[0].set_title(f"(a) sine with dwell {amplitude_deg:.0f} deg, 80 km/h, mu 0.9: yaw rate")
+    ax[1].set_title("(b) side-slip")
+    fig.tight_layout()
+    p7 = os.path.join(out_dir, "fig7.png")
+    fig.savefig(p7, dpi=110)
+    plt.close(fig)
+
+    i = 1
+    fig, ax = plt.subplots(2, 2, figsize=(13, 7.5))
+    ax[0, 0].plot(t, h["engine_power"][i] / 1e3, "r", label="engine power")
+    ax[0, 0].plot(t, h["acc_power"][i] / 1e3, "b", label="accumulator power (> 0 charging)")
+    ax[0, 0].set_ylabel("kW"); ax[0, 0].legend(); ax[0, 0].set_title("(a) engine and accumulator power")
+    ax[0, 1].plot(t, h["p_acc"][i] / 1e6, "b")
+    ax[0, 1].set_ylabel("HP pressure (MPa)", color="b"); ax[0, 1].set_title("(b) pressure and SOC")
+    a2 = ax[0, 1].twinx()
+    a2.plot(t, h["soc"][i], "g"); a2.set_ylabel("SOC", color="g")
+    for k, name in enumerate(("LF", "RF", "LR", "RR")):
+        ax[1, 0].plot(t, h["pm_torque"][i][:, k], lw=1, label=name)
+    ax[1, 0].set_ylabel("P/M shaft torque (N m; < 0 pumping)"); ax[1, 0].legend()
+    ax[1, 0].set_title("(c) wheel P/M torques")
+    ax[1, 1].plot(t, h["mz_cmd"][i] / 1e3, "k", label="commanded corrective Mz")
+    ax[1, 1].plot(t, h["mz_wheel"][i] / 1e3, "m", label="yaw moment of the wheel torques")
+    ax[1, 1].plot(t, h["brake_torque"][i].sum(axis=1) / 1e3, "r--", label="friction brake torque, sum (kN m)")
+    ax[1, 1].set_ylabel("kN m"); ax[1, 1].legend(fontsize=8); ax[1, 1].set_title("(d) yaw moment; brakes")
+    for a in ax.flat:
+        a.set_xlabel("time from the start of steer (s)")
+    fig.suptitle(f"Hydrostatic VSC (reduce_one_side) in the {amplitude_deg:.0f} deg sine with dwell (Fig. 8)")
+    fig.tight_layout()
+    p8 = os.path.join(out_dir, "fig8.png")
+    fig.savefig(p8, dpi=110)
+    plt.close(fig)
+    return [p7, p8]
+
+
+def write(out_dir, dt):
+    """Run everything and write the files; returns the info dict for run.json."""
+    t0 = time.perf_counter()
+    f, info = run_table(dt)
+    auth = authority(dt)
+    closing = closing_runs(dt, info["a_ref_deg"])
+    h = f[(f.driver == "hold") & (f.mu_road == 0.9) & (f.controller == "vsc") & (f.strategy == "reduce_one_side")]
+    passing = h[h["pass"]].amplitude_deg
+    amp = float(passing.max()) if len(passing) else 4.0 * info["a_ref_deg"]
+    figs = figures(out_dir, dt, info["a_ref_deg"], amp)
+    write_atomic(os.path.join(out_dir, "fmvss126.csv"), f[COLUMNS].to_csv(index=False, float_format="%.4f"))
+    write_atomic(os.path.join(out_dir, "fmvss126.md"), render_md(f, info, auth, closing))
+    auth = {k: round(float(v), 4) for k, v in auth.items()}
+    info.update(total_s=round(time.perf_counter() - t0, 2), figure_amplitude_deg=round(amp, 3), authority=auth,
+                figures=[os.path.basename(p) for p in figs])
+    return info
