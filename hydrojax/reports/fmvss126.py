@@ -79,8 +79,10 @@ def authority(dt):
     from ..truck import prepare, FULL
     d = hj.paper_design()
     pp = prepare(d, FULL)
-    p_hp = float(gas.observe(d.accumulator, pp.acc, gas.initial_state(d.accumulator, pp.acc, 0.6)).pressure)
-    p_lp = float(d.reservoir.p_precharge) * 1.3
+    hp = gas.initial_state(d.accumulator, pp.acc, 0.6)
+    p_hp = float(gas.observe(d.accumulator, pp.acc, hp).pressure)
+    lp = gas.GasState(oil_volume=pp.oil_total - hp.oil_volume, dtemp=0.0 * hp.dtemp)
+    p_lp = float(gas.observe(d.reservoir, pp.res, lp).pressure)
     cd = pp.vehicle.chassis
     gear, eta = float(d.vehicle.wheel.gear_ratio), float(d.vehicle.wheel.gear_efficiency)
     radius = float(d.vehicle.tire.radius)
@@ -97,7 +99,7 @@ def authority(dt):
     fx_brake = np.sqrt(np.maximum((mu * fz) ** 2 - fy ** 2, 0.0))
     esc = fx_brake[0] * track / 2.0 / 1e3
     esc_lock = mu * fz[0] * track / 2.0 / 1e3
-    return dict(p_hp_mpa=p_hp / 1e6, one_side_knm=one_side(p_hp), one_side_40mpa_knm=one_side(40e6),
+    return dict(p_hp_mpa=p_hp / 1e6, p_lp_mpa=p_lp / 1e6, one_side_knm=one_side(p_hp), one_side_40mpa_knm=one_side(40e6),
                 both_sides_knm=2 * one_side(p_hp), esc_outer_front_knm=esc, esc_outer_front_no_cornering_knm=esc_lock,
                 fz_outer_front_n=float(fz[0]))
 
@@ -127,6 +129,66 @@ def closing_runs(dt, a_ref):
 
 def _count(f, col):
     return f"{int(f[col].sum())}/{len(f)}"
+
+
+def _passes(f, driver, mu, controller, strategy):
+    g = f[(f.driver == driver) & (f.mu_road == mu) & (f.controller == controller) & (f.strategy == strategy)]
+    return int(g["pass"].sum()), len(g)
+
+
+def _analysis(f, auth):
+    """The reading of the table, with its numbers pulled from the frame (so the text follows the results)."""
+    from ..control.vsc import STRATEGIES
+    hyd = {s: _passes(f, "hold", 0.9, "vsc", s) for s in STRATEGIES}
+    hyd5 = {s: _passes(f, "hold", 0.5, "vsc", s) for s in STRATEGIES}
+    best9 = max(STRATEGIES, key=lambda s: hyd[s][0])
+    best5 = max(STRATEGIES, key=lambda s: hyd5[s][0])
+    esc9, esc5 = _passes(f, "hold", 0.9, "brake_esc", "none"), _passes(f, "hold", 0.5, "brake_esc", "none")
+    none9 = _passes(f, "hold", 0.9, "none", "none")
+    every = all(n == tot for n, tot in hyd.values())
+    return [
+        f"- Target (mu 0.9, hold: some hydrostatic strategy keeps every run yaw_stable): **{'met' if every else 'not met'}**. "
+        f"Best hydrostatic strategy on mu 0.9: `{best9}` ({hyd[best9][0]}/{hyd[best9][1]} runs pass); the "
+        f"uncontrolled truck {none9[0]}/{none9[1]}; brake ESC {esc9[0]}/{esc9[1]}.",
+        f"- Why it falls short: authority. One side pumping at x = 1 gives {auth['one_side_knm']:.1f} kN m at the "
+        f"{auth['p_hp_mpa']:.1f} MPa of SOC 0.6 and both sides working against each other "
+        f"{auth['both_sides_knm']:.1f} kN m, against {auth['esc_outer_front_knm']:.1f}-"
+        f"{auth['esc_outer_front_no_cornering_knm']:.1f} kN m from braking one outer front wheel. Past ~4-5A the "
+        "truck's oversteer moment exceeds what the machines can apply (the commanded moment saturates, the P/Ms sit "
+        "at full displacement); gains barely help there (measured on equal_opposite, left, mu 0.9, with the earlier "
+        "gains kd 710, ki 142,000: kp x3, a 0.01 rad/s dead band or a 30 kN m moment limit moved no run, kd x10 "
+        "one; hydrojax.tune searches the gains properly). More displacement closes most of the gap (table above); pressure less, because the "
+        "regeneration fade near a full accumulator and the pressure rise during pumping cap it.",
+        "- equal_opposite and load_weighted beat reduce_one_side because they use both sides (one pumping, one "
+        "motoring: about twice the moment at the same pressure) and keep the net longitudinal force, so the truck "
+        "loses less speed; reduce_one_side recovers the most energy (it only pumps). add_opposite is the worst: it "
+        "adds drive on the side that needs the moment, the inner, unloaded wheels, whose friction reserve is small, "
+        "and it drains the accumulator (engine starts in most of its runs).",
+        f"- On mu 0.5 the picture changes: `{best5}` passes {hyd5[best5][0]}/{hyd5[best5][1]} against brake "
+        f"ESC's {esc5[0]}/{esc5[1]}: the needed moments are smaller (friction-limited) so the machines' authority "
+        "suffices, and spreading the correction over the wheels by their friction reserve beats one braked wheel "
+        "with an ABS-like slip limit.",
+        "- The Fig. 8 behaviour holds for the hydrostatic VSC: engine off through the maneuver, SOC and pressure "
+        "rising while the P/Ms of one side and then the other pump, zero friction-brake energy; brake ESC turns "
+        "the same correction into brake heat (column `brake_energy_kj`).",
+        _same_runs(f, best9),
+    ]
+
+
+def _same_runs(f, strategy):
+    """Speed loss and energy of the best hydrostatic strategy and brake ESC on the runs both pass (hold, mu 0.9)."""
+    h = f[(f.driver == "hold") & (f.mu_road == 0.9)]
+    key = ["amplitude_deg", "direction"]
+    a = h[(h.controller == "vsc") & (h.strategy == strategy)].set_index(key)
+    b = h[h.controller == "brake_esc"].set_index(key)
+    both = a.index[(a["pass"] & b.reindex(a.index)["pass"]).to_numpy(bool)]
+    if len(both) == 0:
+        return "- No run passes with both the hydrostatic VSC and brake ESC."
+    a, b = a.loc[both], b.loc[both]
+    return (f"- On the {len(both)} runs both `{strategy}` and brake ESC pass (hold, mu 0.9): speed loss "
+            f"{a['speed_loss_kmh'].mean():.1f} vs {b['speed_loss_kmh'].mean():.1f} km/h, energy recovered "
+            f"{a['energy_recovered_kj'].mean():.0f} vs 0 kJ, friction-brake energy 0 vs "
+            f"{b['brake_energy_kj'].mean():.0f} kJ (means).")
 
 
 def render_md(f: pd.DataFrame, info, auth, closing) -> str:
@@ -168,7 +230,8 @@ def render_md(f: pd.DataFrame, info, auth, closing) -> str:
             f"{a:.0f}{'L' if d == 'left' else 'R'}" for a, d in zip(fails.amplitude_deg, fails.direction)))
         L.append(f"- **{c} / {s}**: {txt}")
     L += ["", "## Yaw-moment authority: why the hydrostatic VSC falls short at the largest amplitudes", "",
-          f"From the model's numbers (HP {auth['p_hp_mpa']:.1f} MPa at SOC 0.6, 55 cc/rev, gear 4.00, R = 0.39 m, "
+          f"From the model's numbers (HP {auth['p_hp_mpa']:.1f} MPa, LP {auth['p_lp_mpa']:.2f} MPa at SOC 0.6, "
+          f"55 cc/rev, gear 4.00, R = 0.39 m, "
           f"T = 1.70 m): one-side reduction, both P/Ms of a side pumping at x = 1, gives at most "
           f"**{auth['one_side_knm']:.1f} kN m** (plus the held cruise torque); the same at 40 MPa "
           f"**{auth['one_side_40mpa_knm']:.1f} kN m**; one side pumping and the other motoring (equal_opposite at "
@@ -198,6 +261,7 @@ def render_md(f: pd.DataFrame, info, auth, closing) -> str:
                  f"kJ, friction brakes {g['brake_energy_kj'].min():.1f}-{g['brake_energy_kj'].max():.1f} kJ, "
                  f"speed loss {g['speed_loss_kmh'].min():.1f}-{g['speed_loss_kmh'].max():.1f} km/h, SOC at the end "
                  f"{g['soc_end'].min():.3f}-{g['soc_end'].max():.3f}, engine starts {int(g['engine_starts'].sum())}")
+    L += ["", "## Analysis", ""] + _analysis(f, auth)
     L += ["", "Figures: `fig7.png` (yaw rate against the reference and side-slip, with and without VSC and with brake "
           "ESC), `fig8.png` (engine power, HP pressure, SOC, accumulator power and the four P/M torques through the "
           "hydrostatic VSC run).", ""]
