@@ -206,3 +206,25 @@ def test_gradients_wrt_gains_are_finite():
         return mm.err2 + mm.beta2 + 1e-10 * mm.mz2 + mm.speed_loss
     g = jax.jit(jax.grad(loss))(jnp.array([P.kp, P.ki, P.kd, P.dead_band], jnp.float32))
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0.0)
+
+
+def test_amplitude_series_padded_to_a_static_maximum_and_masked():
+    amps, mask = handling.amplitude_table([28.4, 60.0])
+    assert amps.shape[0] == 2 and mask[0].all() and not mask[1].all()       # the larger A has the shorter series
+    assert list(amps[1][mask[1]]) == fm.amplitudes_deg(60.0)
+    assert np.all(amps[1][~mask[1]] == amps[1][mask[1]][-1])                 # padding repeats a valid run
+
+
+def test_hold_keeps_the_entry_throttle_and_coast_releases_it():
+    d = hj.paper_design().replace(**{"vsc.controller": 0.0})
+    k0 = 100                                                                  # steer starts at 1.0 s
+    for driver in ("hold", "coast"):
+        sc = sine_with_dwell(1.5 * A_REF, 1.0, reference_deg=A_REF, after_cos_s=0.5, driver=driver)
+        m, h = hj.simulate(sc, [d], log_every=0.01)
+        pedal = h["pedal"][0]
+        if driver == "hold":
+            assert pedal[k0 - 5] > 0.05 and np.allclose(pedal[k0:], pedal[k0], atol=1e-6)
+            assert abs(h["speed"][0][k0] - sc.v0) < 0.05                         # it held 80 km/h to the steer
+        else:
+            assert np.all(pedal == 0.0) and m["regen_kj"][0] < 1.0               # no drive, no regeneration
+            assert h["speed"][0][-1] < h["speed"][0][0] - 0.3                    # it slows down
