@@ -18,7 +18,7 @@ from .scenarios import sine_with_dwell, slowly_increasing_steer
 from .simulate import simulate
 from .vehicle import DEFAULT_DT
 
-__all__ = ["identify", "with_reference", "amplitude_table", "fmvss_series", "SIS_FIT_G"]
+__all__ = ["identify", "with_reference", "amplitude_table", "fmvss_series", "summarize", "SUMMARY_METRICS", "SIS_FIT_G"]
 
 SIS_FIT_G = (0.1, 0.375)       # NHTSA: linear regression of lateral acceleration over 0.1-0.375 g
 A_AT_G = 0.3
@@ -111,3 +111,50 @@ def fmvss_series(designs, a_ref_deg, directions=(1.0, -1.0), driver: str = "hold
                    for key in hists[0]}
     return frame[keep].drop(columns="masked").reset_index(drop=True), history
 
+
+
+SUMMARY_METRICS = {
+    "a_ref_deg": "FMVSS reference angle A from the slowly increasing steer, deg",
+    "k_us_rad_per_g": "identified understeer gradient (used by the VSC reference unless identify_k_us = false), rad/g",
+    "runs": "sine-with-dwell runs (amplitude series x directions)",
+    "pass_fraction": "fraction of the runs meeting every FMVSS 126 criterion",
+    "yaw_stable_fraction": "fraction of the runs meeting both yaw-rate ratio criteria",
+    "all_pass": "every run passes", "max_pass_amplitude_deg": "largest amplitude up to which every run passes, deg",
+    "energy_recovered_kj": "mean accumulator energy recovered per run, kJ",
+    "brake_energy_kj": "mean friction-brake energy per run, kJ", "speed_loss_kmh": "mean speed loss per run, km/h",
+    "peak_side_slip_deg": "largest side-slip over the runs, deg", "flags": "bitwise OR of the runs' flags",
+}
+
+
+def summarize(designs, dt: float = DEFAULT_DT, driver: str = "hold", directions=(1.0, -1.0),
+              identify_k_us: bool = True) -> dict:
+    """The handling verdict per design for a sweep: SIS (A, K_us), then the whole sine-with-dwell series; one value
+    per design for each of :data:`SUMMARY_METRICS` (numpy arrays). With ``identify_k_us`` the VSC reference of each
+    design uses its own identified K_us (SPEC §4); otherwise the design's ``vsc.k_us``."""
+    ds = _as_list(designs)
+    ident = identify(ds, dt=dt)
+    a_ref = ident["a_ref_deg"].to_numpy()
+    ok = np.isfinite(a_ref)
+    a_run = np.where(ok, a_ref, np.nanmedian(a_ref) if ok.any() else 28.0)      # a design without A still runs
+    runs_ds = with_reference(ds, ident.fillna({"k_us_rad_per_g": 0.0})) if identify_k_us else ds
+    f, _ = fmvss_series(runs_ds, a_run, directions=directions, driver=driver, dt=dt)
+    n = len(ds)
+    out = {k: np.full(n, np.nan) for k in SUMMARY_METRICS}
+    out["a_ref_deg"], out["k_us_rad_per_g"] = a_ref, ident["k_us_rad_per_g"].to_numpy()
+    out["flags"] = np.zeros(n, np.int64)
+    for i, g in f.groupby("design"):
+        passed = g.groupby("amplitude_deg")["pass"].all().sort_index()
+        fails = passed.index[~passed.to_numpy()]
+        below = passed.index[passed.index < fails.min()] if len(fails) else passed.index
+        out["runs"][i] = len(g)
+        out["pass_fraction"][i] = g["pass"].mean()
+        out["yaw_stable_fraction"][i] = g["yaw_stable"].mean()
+        out["all_pass"][i] = float(g["pass"].all())
+        out["max_pass_amplitude_deg"][i] = below.max() if len(below) else 0.0
+        out["energy_recovered_kj"][i] = g["regen_kj"].mean()
+        out["brake_energy_kj"][i] = g["brake_kj"].mean()
+        out["speed_loss_kmh"][i] = g["speed_loss_kmh"].mean()
+        out["peak_side_slip_deg"][i] = g["peak_side_slip_deg"].max()
+        out["flags"][i] = int(np.bitwise_or.reduce(g["flags"].to_numpy().astype(np.int64)))
+    out["flags"] = np.where(ok, out["flags"], out["flags"] | 1)                  # no A: mark it, never score it
+    return out
