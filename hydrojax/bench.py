@@ -1,8 +1,17 @@
 """Throughput benchmark of the whole simulator: ``hydrojax.simulate`` on a drive cycle at several batch sizes.
 
 Usage: ``python -m hydrojax.bench [--batches 1,16,64,256,1024,4096] [--cycle udds] [--duration S] [--dt DT]
-[--out-dir reports] [--append]``. Writes ``OUT_DIR/bench.json`` (one record per batch) and ``OUT_DIR/bench.md`` (the
-records as a table, the machine, and where the time goes). A benchmark, not a test: run it on an idle machine.
+[--out-dir reports] [--append] [--dask | --only dask]``. Writes ``OUT_DIR/bench.json`` (one record per batch) and
+``OUT_DIR/bench.md`` (the records as a table, the machine, and where the time goes). A benchmark, not a test: run it
+on an idle machine.
+
+Executors (``--dask`` adds them, ``--only dask`` runs only them and merges them into the existing files): one sweep
+(``--sweep-designs`` designs in chunks of ``--sweep-chunk`` on the cycle) run by the sweep's own task function here,
+one chunk after the other over this process's devices, and on a Dask LocalCluster of ``--workers`` one-thread
+workers sharing the cores out (``hydrojax.sweep.executors``). Both are timed warm: each process (or worker) first
+runs one chunk to compile. ``per_task_overhead_ms`` = (wall x workers - the workers' own time in the tasks) / tasks,
+the scheduling, transfer and idle time per task; ``task_round_trip_ms`` the median submit-to-result time of a task
+that does nothing.
 
 Per batch: one call of ``simulate`` compiles and runs (``first``), a second call runs the compiled program
 (``steady``); ``compile_s = first - steady``. ``design_s_per_s`` = batch x simulated seconds / steady, and
@@ -42,10 +51,15 @@ from .scenarios import drive_cycle
 
 sim = importlib.import_module("hydrojax.simulate")   # the module: the package attribute `simulate` is the function
 
-__all__ = ["KEYS", "main", "run_batch", "step_flops", "device_description", "make_designs"]
+__all__ = ["KEYS", "EXECUTOR_KEYS", "main", "run_batch", "run_executors", "step_flops", "device_description",
+           "make_designs"]
 
 KEYS = ("executor", "device", "cycle", "batch", "dt_s", "design_s_per_s", "ns_per_design_step", "compile_s",
         "peak_rss_mb", "flops_per_step", "gflops")
+EXECUTOR_KEYS = ("bench", "executor", "device", "cycle", "batch", "dt_s", "designs", "tasks", "workers",
+                 "devices_per_worker", "per_device_batch", "wall_s", "design_s_per_s", "designs_per_s",
+                 "ns_per_design_step", "compile_s", "task_s", "per_task_overhead_ms", "task_round_trip_ms",
+                 "peak_rss_mb", "load_before")
 DEFAULT_BATCHES = "1,16,64,256,1024,4096"
 SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f")
 DTYPE = jnp.float32          # simulate's default; the records carry no dtype
@@ -250,11 +264,16 @@ def breakdown(batch: int, scen, dt: float, steps: int) -> list[tuple[str, float,
 # --------------------------------------------------------------------------------------------------- the files
 
 def _key(r) -> tuple:
-    return (r["executor"], r["device"], r["cycle"], int(r["batch"]), round(float(r["dt_s"]), 12))
+    return (r.get("bench", "simulate"), r["executor"], r["device"], r["cycle"], int(r["batch"]),
+            round(float(r["dt_s"]), 12))
+
+
+def _simulate_records(records):
+    return [r for r in records if r.get("bench", "simulate") == "simulate"]
 
 
 def merge(old: list[dict], new: list[dict]) -> list[dict]:
-    """``old`` without the records ``new`` replaces (same executor, device, cycle, batch, dt), then ``new``."""
+    """``old`` without the records ``new`` replaces (same bench, executor, device, cycle, batch, dt), then ``new``."""
     keys = {_key(r) for r in new}
     return [r for r in old if _key(r) not in keys] + list(new)
 
@@ -285,6 +304,8 @@ def report(records: list[dict], run: dict) -> str:
     n_dev = len(jax.devices())
     peak, peak_how = rough_peak_gflops(n_dev)
     info = _cpuinfo()
+    executors = [r for r in records if r.get("bench") == "executors"]
+    records = _simulate_records(records)
     here = [r for r in records if _key(r) in run["keys"]]
     lines = [
         "# Simulator throughput (`python -m hydrojax.bench`)", "",
@@ -360,7 +381,181 @@ def report(records: list[dict], run: dict) -> str:
         else:
             txt += f" (no peak estimate: {peak_how})."
         lines += [txt, ""]
+    if executors:
+        lines.append(executors_section(executors))
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------------- the executors
+
+EXECUTOR_SECTION = "## Executors: one sweep, local vs Dask"
+
+_SWEEP_TOML = """name = "bench"
+[variations]
+method = "lhs"
+samples = {designs}
+seed = 0
+[variations.ranges]
+"accumulator.volume" = [0.06, 0.10]
+[scenarios]
+cycles = ["{cycle}"]
+acceleration = false
+[[objectives]]
+metric = "{name}.mpg_raw"
+sense = "max"
+[[objectives]]
+metric = "{name}.fuel_kg"
+sense = "min"
+[run]
+chunk = {chunk}
+dt = {dt!r}
+dtype = "float32"
+"""
+
+
+def _sweep_config(folder, cycle, duration, dt, designs, chunk):
+    """A sweep config of ``designs`` paper trucks (accumulator volume varied) on the cycle (or its first
+    ``duration`` s)."""
+    from .cycles import load_cycle
+    from .sweep.config import load_config
+    if duration is not None:
+        name, t, v = load_cycle(cycle)
+        keep = t <= duration + 1e-9
+        path = os.path.join(folder, f"{name}_{duration:g}s.csv")
+        with open(path, "w", encoding="utf-8") as f:
+            f.write("time_s,speed_mps\n" + "".join(f"{a:g},{b:.6f}\n" for a, b in zip(t[keep], v[keep])))
+        cycle = path
+    cfg_path = os.path.join(folder, "bench_sweep.toml")
+    scen = drive_cycle(cycle)
+    with open(cfg_path, "w", encoding="utf-8") as f:
+        f.write(_SWEEP_TOML.format(designs=designs, cycle=cycle, name=scen.name, chunk=chunk, dt=float(dt)))
+    return load_config(cfg_path), scen
+
+
+def _no_op():
+    return None
+
+
+def _record(executor, device, scen, dt, cfg, n_tasks, workers, devices, wall, compile_s, task_s, overhead, trip, rss,
+            load):
+    steps, sim_s = _steps(scen, dt)
+    designs = cfg.samples
+    return dict(bench="executors", executor=executor, device=device, cycle=scen.name, batch=cfg.chunk, dt_s=float(dt),
+                designs=designs, tasks=n_tasks, workers=workers, devices_per_worker=devices,
+                per_device_batch=-(-cfg.chunk // devices), wall_s=wall, design_s_per_s=designs * sim_s / wall,
+                designs_per_s=designs / wall, ns_per_design_step=1e9 * wall / (designs * steps),
+                compile_s=max(compile_s, 0.0), task_s=task_s, per_task_overhead_ms=overhead,
+                task_round_trip_ms=trip, peak_rss_mb=rss, load_before=load)
+
+
+def run_executors(cycle="udds", duration=None, dt=sim.DEFAULT_DT, designs=256, chunk=64, workers=2,
+                  repeats=2) -> list[dict]:
+    """Time one sweep's chunks here and on a LocalCluster of ``workers`` one-thread workers (see the module
+    docstring), ``repeats`` times each, alternately, the best kept (other work on a shared machine only slows a run
+    down). Returns two records (bench = "executors")."""
+    import tempfile
+
+    from .sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
+    from .sweep.runner import n_chunks, spec_text, task_rows
+    from distributed import Client, LocalCluster
+    with tempfile.TemporaryDirectory(prefix="hydrojax-bench-") as tmp:
+        cfg, scen = _sweep_config(tmp, cycle, duration, dt, designs, chunk)
+        spec, tasks = spec_text(cfg), list(range(n_chunks(cfg, cfg.samples)))
+        print(f"  executors: {designs} designs in {len(tasks)} chunks of {chunk} on {scen.name}, best of {repeats} "
+              f"...", flush=True)
+        load = os.getloadavg()[0]
+        per = devices_per_worker(workers)
+        cache = os.path.join(tmp, "jax-cache")            # cold: the compile time is measured, not a cache hit
+        with np.errstate(divide="ignore", invalid="ignore"), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                             env=worker_env(per)) as cluster, Client(cluster) as client:
+            t0 = time.perf_counter()
+            task_rows(spec, tasks[0])                     # compile here
+            first = time.perf_counter() - t0
+            addrs = list(client.nthreads())
+            warm = [client.submit(run_task, spec, tasks[0], None, cache, workers=[a], allow_other_workers=False,
+                                  pure=False) for a in addrs]
+            warm_s = [f.result()["seconds"] for f in warm]   # each worker compiles once
+            local_wall, dask_wall, dask_tasks = float("inf"), float("inf"), []
+            for i in range(repeats):                      # alternately: a burst of other work hits both alike
+                t0 = time.perf_counter()
+                for t in tasks:
+                    task_rows(spec, t)
+                local_wall = min(local_wall, time.perf_counter() - t0)
+                ex = DaskExecutor(client, cluster.scheduler_address, cache=cache)
+                t0 = time.perf_counter()
+                n_rows = sum(len(rows) for _, rows in ex.map(spec, tasks))
+                wall = time.perf_counter() - t0
+                assert n_rows == cfg.samples, (n_rows, cfg.samples)
+                if wall < dask_wall:
+                    dask_wall, dask_tasks = wall, ex.task_seconds
+                print(f"    run {i + 1}: local {local_wall:.2f} s, dask {wall:.2f} s", flush=True)
+            trips = []
+            for _ in range(20):
+                t0 = time.perf_counter()
+                client.submit(_no_op, pure=False).result()
+                trips.append(time.perf_counter() - t0)
+            rss = max(client.run(_peak_rss_mb).values())
+        n = len(tasks)
+        local = _record("local", device_description(), scen, dt, cfg, n, 1, len(jax.local_devices()), local_wall,
+                        first - local_wall / n, local_wall / n, None, None, _peak_rss_mb(), load)
+        task_s = float(np.median(dask_tasks))
+        overhead = 1e3 * (dask_wall * len(addrs) - sum(dask_tasks)) / n
+        dask = _record("dask", f"LocalCluster {len(addrs)} workers x cpu x{per}" +
+                       (f" ({cpu_model()})" if cpu_model() else ""), scen, dt, cfg, n, len(addrs), per, dask_wall,
+                       float(np.median(warm_s)) - task_s, task_s, overhead, 1e3 * float(np.median(trips)), rss, load)
+        print(f"    local: {local['design_s_per_s']:,.0f} design-s/s; dask ({len(addrs)} workers): "
+              f"{dask['design_s_per_s']:,.0f} design-s/s, per-task overhead {overhead:.1f} ms, trivial-task round "
+              f"trip {dask['task_round_trip_ms']:.1f} ms", flush=True)
+    return [local, dask]
+
+
+def executors_section(records: list[dict]) -> str:
+    """The executor comparison as markdown, from its records alone (so ``--only dask`` can splice it in)."""
+    cols = ("executor", "device", "cycle", "designs", "batch", "tasks", "workers", "devices_per_worker",
+            "per_device_batch", "wall_s", "design_s_per_s", "designs_per_s", "compile_s", "task_s",
+            "per_task_overhead_ms", "task_round_trip_ms", "peak_rss_mb", "load_before")
+    lines = [EXECUTOR_SECTION, "",
+             "Regenerate with `python -m hydrojax.bench --only dask` (merged into the files; the sweep's own task "
+             "function, `hydrojax.sweep.runner.task_rows`, float32; `batch` = the sweep's chunk).", "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in records:
+        lines.append("| " + " | ".join("-" if r.get(k) is None else _fmt(r[k], 2 if k.endswith(("_s", "_ms")) else 1)
+                                       for k in cols) + " |")
+    lines += ["", "Both timed warm (each process or worker first runs one chunk; `compile_s` is that run minus a "
+              "steady chunk, cold: the persistent cache is off; a worker's also holds its first import of hydrojax "
+              "and JAX). Local: the chunks one after the other, each sharded "
+              "over this process's devices. Dask: every chunk a task on a LocalCluster of one-thread workers, each "
+              "with its share of the cores as its devices (one each here), each chunk sharded over them. `task_s`: the "
+              "median time a chunk takes inside its worker (local: wall / tasks). `per_task_overhead_ms` = "
+              "(wall x workers - the workers' time inside the tasks) / tasks: scheduling, pickling the rows back and "
+              "idle workers, per task. `task_round_trip_ms`: the median submit-to-result time of a task that does "
+              "nothing (the latency a task adds). `peak_rss_mb`: this process (local) or the largest worker (Dask). "
+              "`load_before`: the 1-minute load average before the runs started (other work on the cores). Each "
+              "executor is timed `--sweep-repeats` times (default 2), alternately, the best kept."]
+    same = lambda r, q: all(r[k] == q[k] for k in ("cycle", "batch", "designs", "dt_s"))
+    da = next((r for r in reversed(records) if r["executor"] == "dask"), None)
+    lo = da and next((r for r in reversed(records) if r["executor"] == "local" and same(r, da)), None)
+    if lo:                                                     # the latest pair timed on the same sweep
+        lines += ["", f"On this machine the Dask executor ran the sweep at {da['design_s_per_s']:,.0f} design-s/s, "
+                  f"{da['design_s_per_s'] / lo['design_s_per_s']:.2f}x the local executor's "
+                  f"{lo['design_s_per_s']:,.0f}: its {da['workers']} workers run {da['workers']} chunks at once, "
+                  f"each on its worker's {da['devices_per_worker']} device(s) (per-device batch "
+                  f"{da['per_device_batch']}), where the local executor shards each chunk over its "
+                  f"{lo['devices_per_worker']} devices (per-device batch "
+                  f"{lo['per_device_batch']}). The per-task overhead is {da['per_task_overhead_ms']:.0f} ms, "
+                  f"{100 * da['per_task_overhead_ms'] / 1e3 / da['task_s']:.1f} % of a {da['task_s']:.1f} s chunk; a "
+                  f"trivial task's round trip is {da['task_round_trip_ms']:.1f} ms."]
+    return "\n".join(lines) + "\n"
+
+
+def splice_section(md: str, section: str) -> str:
+    """``md`` with its executor section replaced by ``section`` (or ``section`` appended)."""
+    start = md.find(EXECUTOR_SECTION)
+    if start < 0:
+        return md.rstrip("\n") + "\n\n" + section
+    end = md.find("\n## ", start + len(EXECUTOR_SECTION))
+    return md[:start] + section + ("" if end < 0 else md[end:])
 
 
 # --------------------------------------------------------------------------------------------------- main
@@ -391,7 +586,43 @@ def main(argv=None) -> int:
                     help="batch of the where-the-time-goes measurements (default the largest of --batches)")
     ap.add_argument("--breakdown-steps", type=int, default=500, help="steps per breakdown scan (default 500)")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the where-the-time-goes measurements")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--dask", action="store_true", help="also time one sweep on the local executor and on a Dask "
+                   "LocalCluster (needs the dask extra)")
+    g.add_argument("--only", choices=("dask",), help="run only that comparison and merge its rows into the existing "
+                   "bench.json and bench.md")
+    ap.add_argument("--sweep-designs", type=int, default=256, help="designs of the executor sweep (default 256)")
+    ap.add_argument("--sweep-chunk", type=int, default=64, help="its chunk, one Dask task each (default 64)")
+    ap.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
+    ap.add_argument("--sweep-repeats", type=int, default=2, help="timed runs of each executor, best kept (default 2)")
     args = ap.parse_args(argv)
+    command = "python -m hydrojax.bench " + " ".join(sys.argv[1:] if argv is None else argv)
+    json_path, md_path = os.path.join(args.out_dir, "bench.json"), os.path.join(args.out_dir, "bench.md")
+    if args.dask or args.only:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("hydrojax.bench: error: --dask and --only dask need Dask.distributed: pip install -e \".[dask]\"",
+                  file=sys.stderr)
+            return 2
+    exec_args = dict(cycle=args.cycle, duration=args.duration, dt=args.dt, designs=args.sweep_designs,
+                     chunk=args.sweep_chunk, workers=args.workers, repeats=args.sweep_repeats)
+    if args.only == "dask":
+        new = run_executors(**exec_args)
+        old = []
+        if os.path.exists(json_path):
+            with open(json_path, encoding="utf-8") as f:
+                old = json.load(f)
+        records = merge(old, new)
+        _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
+        md = ""
+        if os.path.exists(md_path):
+            with open(md_path, encoding="utf-8") as f:
+                md = f.read()
+        section = executors_section([r for r in records if r.get("bench") == "executors"])
+        _write_atomic(md_path, splice_section(md, section) if md else section)
+        print(f"written {json_path} ({len(records)} records) and {md_path}", flush=True)
+        return 0
 
     scen = drive_cycle(args.cycle, duration_s=args.duration)
     device = device_description()
@@ -412,8 +643,9 @@ def main(argv=None) -> int:
             print(f"  warning: the compiled step holds {ex['while_loops']} while loop(s): XLA counts their body once, "
                   f"so flops_per_step is an undercount", flush=True)
 
-    run = dict(command="python -m hydrojax.bench " + " ".join(sys.argv[1:] if argv is None else argv),
-               device=device, cycle=scen.name, sim_s=sim_s, steps=steps, dt=args.dt, extras=extras,
+    if args.dask:
+        new += run_executors(**exec_args)
+    run = dict(command=command, device=device, cycle=scen.name, sim_s=sim_s, steps=steps, dt=args.dt, extras=extras,
                keys={_key(r) for r in new})
     if not args.no_breakdown:
         bb = args.breakdown_batch or max(args.batches)
@@ -423,13 +655,11 @@ def main(argv=None) -> int:
         for what, ns, nd in run["breakdown"]:
             print(f"    {what}: {ns:.1f} ns/design-step on {nd} device(s)", flush=True)
 
-    json_path = os.path.join(args.out_dir, "bench.json")
     records = new
     if args.append and os.path.exists(json_path):
         with open(json_path, encoding="utf-8") as f:
             records = merge(json.load(f), new)
     _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
-    md_path = os.path.join(args.out_dir, "bench.md")
     _write_atomic(md_path, report(records, run))
     print(f"written {json_path} ({len(records)} records) and {md_path}", flush=True)
     return 0

@@ -1,10 +1,12 @@
 """``python -m hydrojax.sweep CONFIG``: run a design sweep and write its Pareto report.
 
     python -m hydrojax.sweep sweeps/quick.toml [--out DIR] [--resume | --force] [--dry-run] [--cache DIR]
+                                               [--scheduler tcp://HOST:PORT | local:N]
     python -m hydrojax.sweep show OUT --design ID [--out DIR]
 
-Exit codes: 0 done, 2 bad config or arguments (nothing written), 130 interrupted (finished chunks kept; continue with
---resume).
+Exit codes: 0 done, 1 a task the cluster could not finish (finished chunks kept; continue with --resume), 2 bad config
+or arguments, or a scheduler that cannot be reached (nothing written), 130 interrupted (finished chunks kept;
+continue with --resume).
 """
 from __future__ import annotations
 
@@ -19,15 +21,6 @@ import time
 def _fail(msg: str) -> int:
     print(f"hydrojax.sweep: error: {msg}", file=sys.stderr)
     return 2
-
-
-def _cache(path):
-    import jax
-    path = path or os.environ.get("HYDROJAX_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "hydrojax", "jax")
-    os.makedirs(path, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    return path
 
 
 def _config_hash(cfg) -> str:
@@ -51,7 +44,8 @@ def _estimate(cfg, n):
                          "bench.json")
     if os.path.exists(bench):
         with open(bench) as f:
-            recs = [r for r in json.load(f) if r.get("executor") == "local"]
+            recs = [r for r in json.load(f)            # the simulate rows, not the executor comparison's
+                    if r.get("executor") == "local" and r.get("bench", "simulate") == "simulate"]
         if recs:
             rate = max(recs, key=lambda r: -abs(r["batch"] - cfg.chunk))["design_s_per_s"]
     seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
@@ -84,13 +78,24 @@ def run(argv) -> int:
     g.add_argument("--force", action="store_true", help="delete an existing output folder first")
     ap.add_argument("--dry-run", action="store_true", help="print the design count, chunking and an estimate; run nothing")
     ap.add_argument("--cache", help="JAX compilation cache folder (default ~/.cache/hydrojax/jax or $HYDROJAX_CACHE)")
+    ap.add_argument("--scheduler", help="run the chunks on Dask.distributed (the dask extra): tcp://HOST:PORT of a "
+                    "running scheduler, or local:N to start a LocalCluster of N one-thread workers here; default: "
+                    "this process")
     args = ap.parse_args(argv)
     from .config import ConfigError, generate, load_config
+    from .executors import ExecutorError, LocalExecutor, connect, parse_scheduler
+    if args.scheduler is not None:
+        try:
+            parse_scheduler(args.scheduler)
+        except ExecutorError as e:
+            return _fail(str(e))
     try:
         cfg = load_config(args.config)
         variations = generate(cfg)
         n = len(variations)
-        _require_a_valid_design(cfg, variations)
+        import jax
+        with jax.enable_x64(cfg.dtype == "float64"):    # as the tasks build designs: the paper design is cached
+            _require_a_valid_design(cfg, variations)    # per process, in the precision of its first use
     except ConfigError as e:
         return _fail(str(e))
     out = args.out or os.path.join("reports", "sweeps", cfg.name)
@@ -113,9 +118,23 @@ def run(argv) -> int:
             if old != json.loads(json.dumps(config_json(cfg), default=str)):
                 return _fail(f"--resume: {args.config!r} differs from the config the sweep in {out!r} was started "
                              f"with; use --force to start over")
+    executor = LocalExecutor()
+    if args.scheduler is not None:      # connect before anything is deleted or written
+        try:
+            executor = connect(args.scheduler, cache=args.cache)
+        except ExecutorError as e:
+            return _fail(str(e))
+    try:
+        return _run(args, cfg, n, out, executor)
+    finally:
+        executor.close()
+
+
+def _run(args, cfg, n, out, executor) -> int:
+    from .executors import ExecutorError, compilation_cache
     if args.force and os.path.isdir(out):
         shutil.rmtree(out)
-    cache = _cache(args.cache)
+    cache = compilation_cache(args.cache)
 
     import json
 
@@ -129,14 +148,20 @@ def run(argv) -> int:
     from .runner import config_json, dump_json, run_sweep
     os.makedirs(out, exist_ok=True)
     dump_json(os.path.join(out, "sweep_config.json"), config_json(cfg))
+    where = (f"{jax.local_device_count()} device(s)" if executor.workers is None else
+             f"{executor.workers} Dask worker(s) at {executor.scheduler}")
     print(f"{cfg.name}: {n} designs, {-(-n // cfg.chunk)} chunks of {cfg.chunk}, scenarios "
-          f"{', '.join(cfg.scenario_names)}, {jax.local_device_count()} device(s); writing {out}", flush=True)
+          f"{', '.join(cfg.scenario_names)}, {where}; writing {out}", flush=True)
     t0 = time.perf_counter()
     try:
-        df, info = run_sweep(cfg, out)
+        df, info = run_sweep(cfg, out, executor=executor)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished chunks are kept in {out}; continue with --resume", file=sys.stderr)
         return 130
+    except ExecutorError as e:
+        print(f"\nhydrojax.sweep: error: {e}\nfinished chunks are kept in {out}; continue with --resume",
+              file=sys.stderr)
+        return 1
     elapsed = time.perf_counter() - t0
     designs = df["kind"] == "design"
     ok = (df["status"] == "ok").to_numpy()
@@ -163,9 +188,14 @@ def run(argv) -> int:
         except ImportError:
             versions[mod] = None
     versions["hydrojax"] = hj.__version__
+    ex = executor.describe()            # on a cluster the devices are the workers', not this process's
+    devices = (dict(device_count=jax.local_device_count(), devices=str(jax.devices())) if "worker_devices" not in ex
+               else dict(device_count=sum(ex["worker_devices"]), devices=f"{ex['workers']} workers with "
+                         f"{'/'.join(map(str, sorted(set(ex['worker_devices']))))} {'/'.join(ex['worker_platform'])} "
+                         f"device(s) each"))
     run_info = dict(config=cfg.raw, config_hash=_config_hash(cfg), package_versions=versions, dt_s=cfg.dt,
-                    dtype=cfg.dtype, device_count=jax.local_device_count(), devices=str(jax.devices()),
-                    executor="local", elapsed_s=round(elapsed, 2), designs=n, simulated_this_run=info["simulated"],
+                    dtype=cfg.dtype, **devices, **ex, elapsed_s=round(elapsed, 2), designs=n,
+                    simulated_this_run=info["simulated"],
                     chunks=info["chunks"], chunk=cfg.chunk, compilation_cache=cache,
                     throughput_design_s_per_s=round(info["simulated"] * sim_seconds / max(elapsed, 1e-9), 1))
     dump_json(os.path.join(out, "run.json"), run_info)

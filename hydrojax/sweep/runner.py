@@ -1,8 +1,13 @@
 """Sweep execution: designs from a config, fixed-size chunks (the last padded with copies of a valid design and
 masked), one compiled program per scenario and chunk shape, results written atomically per chunk so an interrupted
-sweep keeps what it finished and ``--resume`` continues without recomputing."""
+sweep keeps what it finished and ``--resume`` continues without recomputing.
+
+The work is split into tasks (the references, then each chunk), each a function of the config and its index
+(``task_rows``), so the local loop and the Dask executor (``executors``) run the same code and give the same rows."""
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
 import os
@@ -15,9 +20,11 @@ import pandas as pd
 from ..fileio import write_atomic as _write_atomic
 from .config import CATEGORICAL, SweepConfig, generate
 
-__all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "reference_rows"]
+__all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "REFERENCES", "reference_rows", "task_rows",
+           "spec_text", "pending"]
 
 CHUNK_DIR = "chunks"
+REFERENCES = "references"                 # the task of the paper design and the conventional truck
 STATUS = ("ok", "could not follow", "diverged", "out of bounds", "invalid")
 
 
@@ -115,69 +122,131 @@ def reference_rows(cfg: SweepConfig):
     return paper + conv
 
 
-def _progress(done, total, t0, chunk_i, n_chunks, stream):
+@functools.lru_cache(maxsize=4)
+def _context(spec: str):
+    """(config, variations, scenarios) of a config spec, built once per process and config: a worker running many
+    chunks of one sweep parses and loads its cycles once (the compiled programs are cached by ``simulate``)."""
+    cfg = config_from_json(json.loads(spec))
+    return cfg, generate(cfg), _scenarios(cfg)
+
+
+def spec_text(cfg: SweepConfig) -> str:
+    """The config as canonical JSON: what a task needs to rebuild its designs anywhere, and its cache key."""
+    return json.dumps(config_json(cfg), sort_keys=True, default=str)
+
+
+def n_chunks(cfg: SweepConfig, n: int) -> int:
+    return math.ceil(n / cfg.chunk)
+
+
+def task_rows(spec: str, task, designs_override=None) -> list[dict]:
+    """The rows of one task of a sweep: ``REFERENCES`` (the paper design and the conventional truck) or chunk ``k``
+    (designs ``k*chunk`` ... , invalid ones marked, the rest simulated padded to the static chunk shape). A function
+    of the config spec and the task only, so every executor runs the same thing and resume can skip any task.
+
+    JAX's x64 mode is set from the config's dtype for the task: float64 needs it (without it JAX silently truncates
+    to float32), and a float32 run gives the same numbers whatever the calling process chose."""
+    import jax
+    with jax.enable_x64(json.loads(spec)["dtype"] == "float64"):
+        return _task_rows(spec, task, designs_override)
+
+
+def _task_rows(spec, task, designs_override):
+    from ..design import check_rules
+    cfg, variations, scenarios = _context(spec)
+    if task == REFERENCES:
+        return reference_rows(cfg)
+    k, n = int(task), len(variations)
+    lo, hi = k * cfg.chunk, min((k + 1) * cfg.chunk, n)
+    ids = [f"d{i:05d}" for i in range(lo, hi)]
+    var = variations[lo:hi]
+    designs = [build_design(cfg, v) for v in var]
+    if designs_override is not None:
+        designs = [designs_override(lo + j, d) for j, d in enumerate(designs)]
+    msgs = check_rules(designs)
+    valid = [j for j, m in enumerate(msgs) if not m]
+    rows = [None] * len(designs)
+    for j, m in enumerate(msgs):
+        if m:
+            rows[j] = {"design_id": ids[j], "kind": "design", **{c: var[j].get(c, "") for c in cfg.varied},
+                       "status": "invalid", "reason": "; ".join(m)}
+    if valid:
+        filler = designs[valid[0]]
+        sim_designs = [designs[j] if j in set(valid) else filler for j in range(len(designs))]
+        sim_designs += [filler] * (cfg.chunk - len(sim_designs))        # padded to the static chunk shape
+        sim_ids = ids + ["pad"] * (cfg.chunk - len(ids))
+        sim_var = var + [{}] * (cfg.chunk - len(var))
+        sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * cfg.chunk, sim_var, scenarios)
+        for j in valid:
+            rows[j] = sim_rows[j]
+    return rows
+
+
+def task_path(out_dir: str, task) -> str:
+    return os.path.join(out_dir, "references.csv") if task == REFERENCES else _chunk_path(out_dir, int(task))
+
+
+def pending(cfg: SweepConfig, out_dir: str) -> list:
+    """The tasks whose file is missing (resume = skip the rest), references first."""
+    tasks = [REFERENCES] + list(range(n_chunks(cfg, len(generate(cfg)))))
+    return [t for t in tasks if not os.path.exists(task_path(out_dir, t))]
+
+
+def _local(spec, tasks, designs_override):
+    for t in tasks:
+        yield t, task_rows(spec, t, designs_override)
+
+
+def _progress(done, total, t0, chunk_i, n_chunks, stream, where=""):
     el = time.perf_counter() - t0
     rate = done / el if el > 0 else 0.0
     eta = (total - done) / rate if rate > 0 else float("nan")
     eta_s = "--:--" if not math.isfinite(eta) else f"{int(eta // 60):02d}:{int(eta % 60):02d}"
-    stream.write(f"\r[chunk {chunk_i}/{n_chunks}] {done}/{total} designs, {rate:.1f} designs/s, ETA {eta_s}   ")
+    stream.write(f"\r[chunk {chunk_i}/{n_chunks}] {done}/{total} designs, {rate:.1f} designs/s, ETA {eta_s}{where}   ")
     stream.flush()
 
 
-def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_override=None):
-    """Run (or continue) a sweep into ``out_dir``. Finished chunks are never recomputed. Returns the results frame.
+def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_override=None, executor=None):
+    """Run (or continue) a sweep into ``out_dir``. Finished chunks are never recomputed. Returns the results frame
+    and run facts.
+
+    ``executor`` (``hydrojax.sweep.executors``): where the tasks run; ``None`` runs them here, one after the other.
+    Whatever runs them, this process alone writes the files, once per task as its result arrives, so a task retried
+    on another worker can neither lose a chunk nor write one twice.
 
     ``designs_override`` (tests): a function ``(index, design) -> design`` applied after building, e.g. to force a
     design to diverge.
     """
-    from ..design import check_rules
-    variations = generate(cfg)
-    n = len(variations)
+    n = len(generate(cfg))
     os.makedirs(os.path.join(out_dir, CHUNK_DIR), exist_ok=True)
-    scenarios = _scenarios(cfg)
-    ref_path = os.path.join(out_dir, "references.csv")
     t0 = time.perf_counter()
-    if not os.path.exists(ref_path):
-        _write_atomic(ref_path, pd.DataFrame(reference_rows(cfg)).to_csv(index=False))
-    n_chunks = math.ceil(n / cfg.chunk)
-    done_designs = 0
-    todo = [k for k in range(n_chunks) if not os.path.exists(_chunk_path(out_dir, k))]
-    done_designs = sum(min(cfg.chunk, n - k * cfg.chunk) for k in range(n_chunks) if k not in todo)
+    spec = spec_text(cfg)
+    todo = pending(cfg, out_dir)
+    chunks = [t for t in todo if t != REFERENCES]
+    total_chunks = n_chunks(cfg, n)
+    done_designs = n - sum(min(cfg.chunk, n - k * cfg.chunk) for k in chunks)
+    where = "" if executor is None or executor.workers is None else f" on {executor.workers} worker(s)"
+    results = _local(spec, todo, designs_override) if executor is None else executor.map(spec, todo, designs_override)
     t_run = time.perf_counter()
-    simulated = 0
-    for ci, k in enumerate(todo):
-        lo, hi = k * cfg.chunk, min((k + 1) * cfg.chunk, n)
-        ids = [f"d{i:05d}" for i in range(lo, hi)]
-        var = variations[lo:hi]
-        designs = [build_design(cfg, v) for v in var]
-        if designs_override is not None:
-            designs = [designs_override(lo + j, d) for j, d in enumerate(designs)]
-        msgs = check_rules(designs)
-        valid = [j for j, m in enumerate(msgs) if not m]
-        rows = [None] * len(designs)
-        for j, m in enumerate(msgs):
-            if m:
-                row = {"design_id": ids[j], "kind": "design", **{c: var[j].get(c, "") for c in cfg.varied},
-                       "status": "invalid", "reason": "; ".join(m)}
-                rows[j] = row
-        if valid:
-            filler = designs[valid[0]]
-            sim_designs = [designs[j] if j in set(valid) else filler for j in range(len(designs))]
-            sim_designs += [filler] * (cfg.chunk - len(sim_designs))        # padded to the static chunk shape
-            sim_ids = ids + ["pad"] * (cfg.chunk - len(ids))
-            sim_var = var + [{}] * (cfg.chunk - len(var))
-            sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * cfg.chunk, sim_var, scenarios)
-            for j in valid:
-                rows[j] = sim_rows[j]
-            simulated += len(valid)
-        _write_atomic(_chunk_path(out_dir, k), pd.DataFrame(rows).to_csv(index=False))
-        done_designs += hi - lo
-        if progress is not None:
-            _progress(done_designs, n, t_run, ci + 1, len(todo), progress)
-        assemble(out_dir)
-    if progress is not None and todo:
+    simulated, finished, written = 0, 0, set()
+    with contextlib.closing(results):                 # an interrupt cancels what is still in flight
+        for task, rows in results:
+            if task in written:                       # never twice, whatever an executor delivers
+                continue
+            _write_atomic(task_path(out_dir, task), pd.DataFrame(rows).to_csv(index=False))
+            written.add(task)
+            if task == REFERENCES:
+                t_run = time.perf_counter()           # the rate counts design chunks only
+                continue
+            simulated += sum(r["status"] != "invalid" for r in rows)
+            done_designs += len(rows)
+            finished += 1
+            if progress is not None:
+                _progress(done_designs, n, t_run, finished, len(chunks), progress, where)
+            assemble(out_dir)
+    if progress is not None and chunks:
         progress.write("\n")
-    return assemble(out_dir), dict(elapsed_s=time.perf_counter() - t0, simulated=simulated, chunks=n_chunks)
+    return assemble(out_dir), dict(elapsed_s=time.perf_counter() - t0, simulated=simulated, chunks=total_chunks)
 
 
 def assemble(out_dir: str) -> pd.DataFrame:
