@@ -287,8 +287,13 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
         t_wheel_pm, engaged = _loss_minimising(d, pp, t_wheel_pm, pm_command, front, mult, driven, omega_pm, dp_w)
     vsc_state, yaw_ref, mz_cmd = s.vsc, jnp.zeros_like(v), jnp.zeros_like(v)
     if not groups.straight:
+        # the VSC's motoring fades out earlier than the drive's (from 3x to 1x the drive fade SOC), leaving room
+        # for the actuator lag: a spinning truck's backward-turning wheels must not run the accumulator dry
+        f = d.allocation.drive_soc_fade
+        vsc_fade = smooth_step(acc.soc, f, 3.0 * f)
         vsc_state, yaw_ref, mz_cmd, t_wheel_pm, friction = _stability(
-            d, pp, s, u, t_wheel_pm, friction, driven * gear * eta_g * t_pm_full, -regen_cap * availability, dt)
+            d, pp, s, u, t_wheel_pm, friction, *_vsc_limits(omega_w, driven * gear * eta_g * t_pm_full * vsc_fade,
+                                                            regen_cap * availability), dt)
     _, x_cmd = pm_command(t_wheel_pm)
     x_pm = pm.actuator_step(d.wheel_pm, s.x_pm, x_cmd, dt) * driven
     wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, dp_w, pp.wheel_pm)
@@ -373,6 +378,14 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     new = TruckState(vehicle=vs, x_pm=x_pm, x_pump=x_pump, engine=es, acc=acc_new, res_dtemp=res_new.dtemp,
                      driver=drv_state, pm=pm_state, q_pm=q_w, q_pump=q_p, vsc=vsc_state)
     return new, en, log
+
+
+def _vsc_limits(omega, motor_cap, pump_cap):
+    """(t_hi, t_lo): wheel-torque limits of a VSC correction. A torque along the wheel's rotation motors (drawn from
+    the accumulator, so within the drive's SOC fade: it never runs dry), one against it pumps (within the
+    regeneration capacity); a wheel turning backwards, as in a spin, swaps the two."""
+    forward = omega >= 0.0
+    return jnp.where(forward, motor_cap, pump_cap), -jnp.where(forward, pump_cap, motor_cap)
 
 
 def _stability(d, pp, s, u, t_wheel, brake, t_hi, t_lo, dt):

@@ -23,6 +23,9 @@ Schema (README "Sweep configs" has an example)::
     [scenarios]
     cycles = ["udds", "hwfet"]         # shipped names or CSV paths (relative to this file)
     acceleration = true                # 0-30 / 0-60 run
+    handling = true                    # SIS -> A -> the FMVSS 126 sine-with-dwell series per design (metrics
+                                       # handling.*: pass_fraction, max_pass_amplitude_deg, ...); or a table
+                                       # {driver = "hold" | "coast" | "speed_pi"}; default false (it adds ~20-40 %)
     [[objectives]]                     # metric names <scenario>.<metric>; combined.* = 55/45 harmonic of udds, hwfet
     metric = "combined.mpg_label"
     sense = "max"
@@ -51,7 +54,7 @@ __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "CATEGORICAL
 CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer")}
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run"}
 VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
-SCEN_KEYS = {"cycles", "acceleration"}
+SCEN_KEYS = {"cycles", "acceleration", "handling"}
 RUN_KEYS = {"chunk", "dt", "dtype", "color_by"}
 DATA_KEYS = {"engine_map", "engine_wot"}
 OPS = ("==", "!=", "<", "<=", ">", ">=")
@@ -79,6 +82,7 @@ class SweepConfig:
     objectives: list
     constraints: list
     chunk: int = 256
+    handling: str = ""                 # "" off, else the maneuver driver ("hold", "coast", "speed_pi")
     dt: float = 0.01
     dtype: str = "float32"
     color_by: str | None = None
@@ -91,7 +95,7 @@ class SweepConfig:
     @property
     def scenario_names(self) -> list[str]:
         names = [_cycle_name(c) for c in self.cycles]
-        return names + (["accel"] if self.acceleration else [])
+        return names + (["accel"] if self.acceleration else []) + (["handling"] if self.handling else [])
 
     def count(self) -> int:
         n = self.samples if self.ranges else 1
@@ -235,10 +239,23 @@ def load_config(path: str) -> SweepConfig:
     acceleration = scen.get("acceleration", True)
     if not isinstance(acceleration, bool):
         _fail(f"scenarios.acceleration = {acceleration!r}: expected true or false")
-    if not resolved and not acceleration:
-        _fail("scenarios: no scenario to run (empty cycles and acceleration = false)")
+    handling = scen.get("handling", False)
+    if isinstance(handling, dict):
+        extra = set(handling) - {"driver"}
+        if extra:
+            _fail(f"scenarios.handling: unknown key(s) {', '.join(sorted(extra))} (expected: driver)")
+        handling = handling.get("driver", "hold")
+        if handling not in ("hold", "coast", "speed_pi"):
+            _fail(f"scenarios.handling.driver = {handling!r}: expected 'hold', 'coast' or 'speed_pi'")
+    elif isinstance(handling, bool):
+        handling = "hold" if handling else ""
+    else:
+        _fail(f"scenarios.handling = {handling!r}: expected true, false or a table {{driver = ...}}")
+    if not resolved and not acceleration and not handling:
+        _fail("scenarios: no scenario to run (empty cycles, acceleration = false, no handling)")
 
-    scen_names = [_cycle_name(c) for c in resolved] + (["accel"] if acceleration else [])
+    scen_names = ([_cycle_name(c) for c in resolved] + (["accel"] if acceleration else [])
+                  + (["handling"] if handling else []))
     objectives = cfg.get("objectives", [{"metric": "combined.mpg_label", "sense": "max"},
                                         {"metric": "accel.t_0_60_s", "sense": "min"}])
     if not isinstance(objectives, list) or not objectives:
@@ -280,8 +297,8 @@ def load_config(path: str) -> SweepConfig:
 
     sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
-                     acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk, dt=dt,
-                     dtype=dtype, color_by=color_by, raw=cfg)
+                     acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
+                     handling=handling, dt=dt, dtype=dtype, color_by=color_by, raw=cfg)
     return sc
 
 
@@ -306,7 +323,9 @@ def _check_metric(metric, scen_names, key):
     allowed = set(scen_names) | (set(METRIC_SCENARIOS) if {"udds", "hwfet"} <= set(scen_names) else set())
     if scen not in allowed:
         _fail(f"{key} = {metric!r}: scenario {scen!r} is not run (run: {', '.join(sorted(allowed))})")
-    valid = {"mpg_raw", "mpg_label"} if scen == "combined" else set(METRICS)
+    from ..handling import SUMMARY_METRICS
+    valid = ({"mpg_raw", "mpg_label"} if scen == "combined" else set(SUMMARY_METRICS) if scen == "handling"
+             else set(METRICS))
     if name not in valid:
         _fail(f"{key} = {metric!r}: unknown metric {name!r} (expected one of {', '.join(sorted(valid))})")
 

@@ -84,6 +84,19 @@ def _combined(row: dict):
             row[f"combined.{m}"] = float(combined(u, h)) if u > 0 and h > 0 else float("nan")
 
 
+def _handling(cfg, designs):
+    """SIS -> A -> the sine-with-dwell series per design (two dependent batched runs, SPEC §9); the conventional
+    truck has no stability control to test, so its row gets NaN and no flag."""
+    from .. import handling
+    from ..conventional import ConventionalDesign
+    if isinstance(designs[0], ConventionalDesign):
+        n = len(designs)
+        out = {k: np.full(n, np.nan) for k in handling.SUMMARY_METRICS}
+        out["flags"] = np.zeros(n, np.int64)
+        return out
+    return handling.summarize(designs, dt=cfg.dt, driver=cfg.handling)
+
+
 def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
     """Simulate a list of designs (all valid) on every scenario; one row per design."""
     import jax.numpy as jnp
@@ -93,6 +106,8 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
     per_scen = {}
     for name, sc in scenarios:
         per_scen[name], _ = hj.simulate(sc, designs, dt=cfg.dt, dtype=dtype)
+    if cfg.handling:
+        per_scen["handling"] = _handling(cfg, designs)
     rows = []
     for i, (did, kind, var) in enumerate(zip(ids, kinds, variations)):
         row = {"design_id": did, "kind": kind}
@@ -268,7 +283,8 @@ def config_json(cfg: SweepConfig) -> dict:
     return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
-                constraints=cfg.constraints, chunk=cfg.chunk, dt=cfg.dt, dtype=cfg.dtype, color_by=cfg.color_by)
+                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, dt=cfg.dt, dtype=cfg.dtype,
+                color_by=cfg.color_by)
 
 
 def config_from_json(d: dict) -> SweepConfig:
