@@ -199,3 +199,30 @@ def test_lhs_is_stratified_and_seeded(tmp_path, cycles):
     strata = np.floor((x - 0.06) / 0.04 * 50).astype(int)
     assert sorted(strata) == list(range(50))                  # one sample per stratum
     assert generate(c) == v                                    # same seed, same designs
+
+
+@pytest.mark.parametrize("handling, message", [
+    ("handling = 3", "scenarios.handling = 3"),
+    ("handling = {driver = \"floor\"}", "scenarios.handling.driver"),
+    ("handling = {speed = 80}", "unknown key(s) speed"),
+])
+def test_handling_config_errors_name_the_key(tmp_path, cycles, capsys, handling, message):
+    cfg = write_cfg(tmp_path, cycles, **{"acceleration = false": "acceleration = false\n" + handling})
+    assert main([cfg, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_handling_scenario_gives_one_verdict_per_design(tmp_path, cycles):
+    """SIS -> A -> the sine-with-dwell series per design, its metrics objectives can use; the conventional
+    reference has no stability control (NaN, not a failure)."""
+    cfg = write_cfg(tmp_path, cycles, **{
+        "acceleration = false": "acceleration = false\nhandling = true", "samples = 3": "samples = 1",
+        "chunk = 4": "chunk = 2", "metric = \"udds60.fuel_kg\"": "metric = \"handling.max_pass_amplitude_deg\"",
+        "sense = \"min\"": "sense = \"max\""})
+    df, _ = run_sweep(load_config(cfg), str(tmp_path / "out"), progress=None)
+    designs = df[df["kind"] == "design"]
+    assert len(designs) == 2 and set(designs["status"]) == {"ok"}
+    assert np.all(designs["handling.a_ref_deg"].between(25.0, 32.0))
+    assert np.all(designs["handling.runs"] == 34) and np.all(designs["handling.pass_fraction"].between(0.2, 0.8))
+    conv = df[df["kind"] == "conventional"].iloc[0]
+    assert conv["status"] == "ok" and math.isnan(conv["handling.pass_fraction"])
