@@ -25,7 +25,7 @@ from .scenarios import Scenario
 from .units import MPH
 from .vehicle import DEFAULT_DT
 
-__all__ = ["simulate", "trajectory", "DEFAULT_DT", "FLAGS", "METRICS", "MANEUVER_METRICS", "TRACE_COUNT", "decode_flags"]
+__all__ = ["simulate", "trajectory", "maneuver_metrics", "DEFAULT_DT", "FLAGS", "METRICS", "MANEUVER_METRICS", "TRACE_COUNT", "decode_flags"]
 
 TRACE_COUNT = {"n": 0}
 
@@ -471,12 +471,14 @@ def _metrics(scen: Scenario, out, logs, dt, blocks_per_s, n):
         if scen.targets_mps:
             flags = flags | np.where(np.all(np.isfinite(tc), axis=1), 0, FLAGS["target_not_reached"])
     if scen.kind == "maneuver":
-        m.update(_maneuver_metrics(out, mon))
+        m.update(maneuver_metrics(out, mon))
     m["flags"] = flags.astype(np.int64)
     return m
 
 
-def _maneuver_metrics(out, mon) -> dict:
+def maneuver_metrics(out, mon) -> dict:
+    """The :data:`MANEUVER_METRICS` (numpy) from one or a batch of runs' ``out`` dict and monitor (as
+    :func:`trajectory` returns them, converted to numpy)."""
     mm = mon.maneuver
     peak = np.where(mm.found > 0.5, mm.peak, np.where(mm.s_max > 0.0, mm.r_max, np.nan))
     with np.errstate(divide="ignore", invalid="ignore"):
