@@ -226,3 +226,18 @@ def test_handling_scenario_gives_one_verdict_per_design(tmp_path, cycles):
     assert np.all(designs["handling.runs"] == 34) and np.all(designs["handling.pass_fraction"].between(0.2, 0.8))
     conv = df[df["kind"] == "conventional"].iloc[0]
     assert conv["status"] == "ok" and math.isnan(conv["handling.pass_fraction"])
+
+
+def test_sweep_tunes_each_design_when_asked(tmp_path, cycles, capsys):
+    """[tune] config: every valid design gets its own gains from hydrojax.tune before it runs; the row records them.
+    Uses the shipped smoke tuning config (two designs, three Adam steps)."""
+    smoke = os.path.join(os.path.dirname(__file__), os.pardir, "sweeps", "tune_smoke.toml")
+    bad = write_cfg(tmp_path, cycles, name="bad.toml", **{"[run]": "[tune]\nconfig = \"nope.toml\"\n[run]"})
+    assert main([bad, "--out", str(tmp_path / "bad")]) == 2 and "tune.config" in capsys.readouterr().err
+    cfg = write_cfg(tmp_path, cycles, **{"[run]": f"[tune]\nconfig = \"{os.path.abspath(smoke)}\"\n[run]",
+                                         "samples = 3": "samples = 1", "chunk = 4": "chunk = 2"})
+    df, _ = run_sweep(load_config(cfg), str(tmp_path / "out"), progress=None)
+    designs = df[df["kind"] == "design"]
+    assert len(designs) == 2 and set(designs["status"]) == {"ok"}
+    assert np.all(designs["tune.loss_tuned"] <= designs["tune.loss_start"] + 1e-9)
+    assert np.all(designs["tune.vsc.kp"].between(1e4, 1e6)) and designs["tune.vsc.kp"].nunique() >= 1

@@ -33,6 +33,8 @@ Schema (README "Sweep configs" has an example)::
     metric = "udds.trace_ok"
     op = "=="                          # == != < <= > >=
     value = true
+    [tune]                             # optional: tune each design's gains before it runs (hydrojax.tune config:
+    config = "tune_vsc.toml"           # its gains, maneuvers, loss, optimizer; its [designs] are ignored); costly
     [run]
     chunk = 256                        # designs per compiled chunk (the last is padded)
     dt = 0.01
@@ -52,7 +54,8 @@ import numpy as np
 __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "CATEGORICAL", "METRIC_SCENARIOS"]
 
 CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer")}
-TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run"}
+TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
+            "tune"}
 VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
 SCEN_KEYS = {"cycles", "acceleration", "handling"}
 RUN_KEYS = {"chunk", "dt", "dtype", "color_by"}
@@ -83,6 +86,7 @@ class SweepConfig:
     constraints: list
     chunk: int = 256
     handling: str = ""                 # "" off, else the maneuver driver ("hold", "coast", "speed_pi")
+    tune: str = ""                     # "" off, else the hydrojax.tune config tuning each design's gains
     dt: float = 0.01
     dtype: str = "float32"
     color_by: str | None = None
@@ -295,10 +299,23 @@ def load_config(path: str) -> SweepConfig:
     if color_by is None and varied:
         color_by = varied[0]
 
+    tune = _table(cfg, "tune", {"config"})
+    tune_path = ""
+    if tune:
+        if not isinstance(tune.get("config"), str):
+            _fail(f"tune.config = {tune.get('config')!r}: expected the path of a hydrojax.tune config")
+        tune_path = tune["config"] if os.path.isabs(tune["config"]) else os.path.join(here, tune["config"])
+        from ..tune.config import ConfigError as TuneError
+        from ..tune.config import load_config as load_tune
+        try:
+            load_tune(tune_path)
+        except (TuneError, OSError) as e:
+            _fail(f"tune.config = {tune['config']!r}: {e}")
+
     sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
-                     handling=handling, dt=dt, dtype=dtype, color_by=color_by, raw=cfg)
+                     handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, raw=cfg)
     return sc
 
 

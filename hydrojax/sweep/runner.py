@@ -185,6 +185,9 @@ def _task_rows(spec, task, designs_override):
         if m:
             rows[j] = {"design_id": ids[j], "kind": "design", **{c: var[j].get(c, "") for c in cfg.varied},
                        "status": "invalid", "reason": "; ".join(m)}
+    tuned = {}
+    if valid and cfg.tune:
+        designs, tuned = _tune(cfg, designs, valid)
     if valid:
         filler = designs[valid[0]]
         sim_designs = [designs[j] if j in set(valid) else filler for j in range(len(designs))]
@@ -193,8 +196,25 @@ def _task_rows(spec, task, designs_override):
         sim_var = var + [{}] * (cfg.chunk - len(var))
         sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * cfg.chunk, sim_var, scenarios)
         for j in valid:
-            rows[j] = sim_rows[j]
+            rows[j] = {**sim_rows[j], **tuned.get(j, {})}
     return rows
+
+
+def _tune(cfg, designs, valid):
+    """Each valid design's own gains from the sweep's tune config (all tuned at once, vmapped); the rows record
+    them as ``tune.<path>`` with the losses before and after."""
+    from ..tune.config import load_config as load_tune
+    from ..tune.run import tune_designs
+    tcfg = load_tune(cfg.tune)
+    df = tune_designs(tcfg, [designs[j] for j in valid])
+    paths = list(tcfg.box.paths)
+    out, extra = list(designs), {}
+    for k, j in enumerate(valid):
+        gains = {p: float(df[p].iloc[k]) for p in paths}
+        out[j] = designs[j].replace(**gains)
+        extra[j] = {**{f"tune.{p}": v for p, v in gains.items()}, "tune.loss_start": float(df["loss_start"].iloc[k]),
+                    "tune.loss_tuned": float(df["loss_tuned"].iloc[k])}
+    return out, extra
 
 
 def task_path(out_dir: str, task) -> str:
@@ -283,7 +303,8 @@ def config_json(cfg: SweepConfig) -> dict:
     return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
-                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, dt=cfg.dt, dtype=cfg.dtype,
+                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
+                dtype=cfg.dtype,
                 color_by=cfg.color_by)
 
 
