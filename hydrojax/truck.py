@@ -413,6 +413,7 @@ def _stability(d, pp, s, u, t_wheel, brake, t_hi, t_lo, dt):
     vx_w, vy_w = ch.to_wheel_frame(vx_b, vy_b, jnp.cos(ang), jnp.sin(ang))
     kappa, _ = ty.slip(vx_w, vy_w, vs.omega, tp.radius, tp.v_eps)
     t_esc = vsc_mod.brake_esc(p, mz, vs.r, kappa, reserve, cd.track, tp.radius) * mode[2]
+    t_hyd = t_wheel + vsc_mod.slip_release(p, t_hyd - t_wheel, kappa)
     t_hyd = jnp.where(mode[1] > 0.5, t_hyd, t_wheel)
     return new, r_ref, mz, t_hyd, brake + t_esc
 

@@ -23,7 +23,7 @@ from ..numerics import safe_sqrt, smooth_clip, smooth_step
 from ..params import param, pytree_dataclass, state
 
 __all__ = ["VSCParams", "VSCState", "CONTROLLERS", "STRATEGIES", "vsc_init", "reference_yaw_rate", "pid_step",
-           "distribute", "brake_esc", "arms", "friction_reserve", "one_hot"]
+           "distribute", "slip_release", "brake_esc", "arms", "friction_reserve", "one_hot"]
 
 CONTROLLERS = ("none", "vsc", "brake_esc")
 STRATEGIES = ("reduce_one_side", "add_opposite", "equal_opposite", "load_weighted")
@@ -58,7 +58,8 @@ class VSCParams:
     v_min: float = param(5.0, "m/s", 0.5, 20.0, "speed regularising the reference; VSC fades in from v_min to 2 v_min")
     friction_margin: float = param(0.95, "-", 0.3, 1.0, "share of the tyre friction circle a correction may use")
     brake_slip_limit: float = param(0.10, "-", 0.02, 0.5,
-                                    "ESC brake slip limit: its brake torque fades from |kappa| = limit to 2 limit")
+                                    "slip limit of a correction (ESC brakes, VSC pumping or motoring): it fades "
+                                    "from |kappa| = limit to 2 limit")
     eps_moment: float = param(50.0, "N m", 1.0, 1000.0, "smoothing width of the side choice and the limits")
 
 
@@ -154,6 +155,16 @@ def distribute(p: VSCParams, mz, t_base, reserve, t_lo, t_hi, track, radius, dri
     hi = jnp.maximum(jnp.minimum(t_hi, f_lim), t_base)
     eps = p.eps_moment * 0.1
     return jnp.where(driven > 0.5, smooth_clip(t_cmd, lo, hi, eps), t_base)
+
+
+def slip_release(p: VSCParams, d_torque, kappa):
+    """ABS / traction-control-like release of a hydrostatic correction: a braking (pumping) change fades out as the
+    wheel's slip falls from -limit to -2 limit, a driving one as it rises from +limit to +2 limit, so a pumping P/M
+    cannot lock its wheel (and then motor it backwards) nor a motoring one spin it up."""
+    lim = p.brake_slip_limit
+    brake_ok = smooth_step(kappa, -2.0 * lim, -lim)
+    drive_ok = smooth_step(-kappa, -2.0 * lim, -lim)
+    return d_torque * jnp.where(d_torque < 0.0, brake_ok, drive_ok)
 
 
 def brake_esc(p: VSCParams, mz, yaw_rate, kappa, reserve, track, radius):
