@@ -241,3 +241,13 @@ def test_sweep_tunes_each_design_when_asked(tmp_path, cycles, capsys):
     assert len(designs) == 2 and set(designs["status"]) == {"ok"}
     assert np.all(designs["tune.loss_tuned"] <= designs["tune.loss_start"] + 1e-9)
     assert np.all(designs["tune.vsc.kp"].between(1e4, 1e6)) and designs["tune.vsc.kp"].nunique() >= 1
+
+
+def test_designs_do_not_depend_on_the_order_keys_are_written_in(tmp_path, cycles):
+    """A config and its JSON round trip (sorted keys, as tasks and `show` read it) generate the same designs."""
+    import json
+    from hydrojax.sweep.runner import config_from_json, spec_text
+    cfg = load_config(write_cfg(tmp_path, cycles, **{
+        "\"accumulator.volume\" = [0.06, 0.10]": "\"wheel_pm.displacement\" = [45e-6, 75e-6]\n"
+                                                   "\"accumulator.volume\" = [0.06, 0.10]"}))
+    assert generate(cfg) == generate(config_from_json(json.loads(spec_text(cfg))))

@@ -367,19 +367,20 @@ def _lhs(n, k, rng):
 
 
 def generate(cfg: SweepConfig) -> list[dict]:
-    """The list of variation dicts, one per design (dotted path or choice -> value), deterministic for a seed."""
+    """The list of variation dicts, one per design (dotted path or choice -> value), deterministic for a seed and
+    independent of the order the keys are written in (sorted: a config read back from JSON gives the same designs)."""
     rng = np.random.default_rng(cfg.seed)
     cont = []
     if cfg.ranges:
-        keys = list(cfg.ranges)
+        keys = sorted(cfg.ranges)
         u = _lhs(cfg.samples, len(keys), rng) if cfg.method == "lhs" else rng.random((cfg.samples, len(keys)))
         for row in u:
             cont.append({k: cfg.ranges[k][0] + float(x) * (cfg.ranges[k][1] - cfg.ranges[k][0])
                          for k, x in zip(keys, row)})
     else:
         cont = [{}]
-    discrete_keys = list(cfg.grid) + list(cfg.choices)
-    discrete_vals = [cfg.grid[k] for k in cfg.grid] + [cfg.choices[k] for k in cfg.choices]
+    discrete_keys = sorted(cfg.grid) + sorted(cfg.choices)
+    discrete_vals = [cfg.grid[k] for k in sorted(cfg.grid)] + [cfg.choices[k] for k in sorted(cfg.choices)]
     out = []
     for combo in itertools.product(*discrete_vals) if discrete_keys else [()]:
         d = dict(zip(discrete_keys, combo))
