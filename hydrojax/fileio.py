@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 import tempfile
 
-__all__ = ["write_atomic"]
+__all__ = ["write_atomic", "versions"]
 
 
 def _umask() -> int:
@@ -29,3 +29,16 @@ def write_atomic(path: str, text: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def versions() -> dict:
+    """Package versions for a run's provenance (run.json): the numerical stack and hydrojax."""
+    import hydrojax
+    out = {}
+    for mod in ("jax", "jaxlib", "numpy", "optax", "pandas", "matplotlib"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except ImportError:
+            out[mod] = None
+    out["hydrojax"] = hydrojax.__version__
+    return out

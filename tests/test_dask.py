@@ -17,15 +17,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-pytest.importorskip("distributed")
-import cloudpickle  # noqa: E402  (a dependency of distributed)
-from distributed import Client, LocalCluster  # noqa: E402
+import cloudpickle  # a dependency of distributed; dask is in the test extra, so a missing one fails loudly
+from distributed import Client, LocalCluster
 
-from hydrojax.cycles import load_cycle  # noqa: E402
-from hydrojax.sweep.__main__ import main  # noqa: E402
-from hydrojax.sweep.config import load_config  # noqa: E402
-from hydrojax.sweep.executors import DaskExecutor, worker_env  # noqa: E402
-from hydrojax.sweep.runner import run_sweep  # noqa: E402
+from hydrojax.cycles import load_cycle
+from hydrojax.sweep.__main__ import main
+from hydrojax.sweep.config import load_config
+from hydrojax.sweep.executors import DaskExecutor, worker_env
+from hydrojax.sweep.runner import run_sweep
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])    # the test's hooks run on the workers
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -35,7 +35,7 @@ class VSCParams:
     constant tau_c = 0.15 s (about the truck's open-loop yaw-mode time constant at 80 km/h; Izz 10,650 kg m^2);
     ``kd = kp*T_d`` with T_d = 0.1 s, a lead of about the displacement actuator's lag (80 ms) plus the derivative
     filter; ``ki = kp/T_i`` with T_i = 2 s, slower than the maneuver's half period so the integral trims a steady
-    error without winding up over the dwell. Dead band 0.035 rad/s (2 deg/s, a common production ESC threshold).
+    error without winding up over the dwell. Dead band 0.035 rad/s (2 deg/s, an estimate of a production ESC threshold).
     Measured on the sine-with-dwell series (left, mu 0.9 and 0.5): T_d = 0.1 s against 0.01 s passes 1-5 more runs
     per controller on mu 0.5 and one more on mu 0.9; T_i = 2 s against 0.5 s passes up to 3 more on mu 0.5."""
     controller: float = param(1.0, "-", 0.0, 2.0,

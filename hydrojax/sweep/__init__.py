@@ -1,1 +1,1 @@
-"""The design sweep: `python -m hydrojax.sweep CONFIG` (config, runner, pareto, report, show)."""
+"""The design sweep: `python -m hydrojax.sweep CONFIG` (config, runner, executors (local, Dask), pareto, report, show)."""

@@ -181,13 +181,8 @@ def _run(args, cfg, n, out, executor) -> int:
                       color_by=cfg.color_by)
     files = write_report(out, df, report_cfg, front)
     sim_seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
-    versions = {}
-    for mod in ("jax", "jaxlib", "numpy", "pandas", "matplotlib", "optax"):
-        try:
-            versions[mod] = __import__(mod).__version__
-        except ImportError:
-            versions[mod] = None
-    versions["hydrojax"] = hj.__version__
+    from ..fileio import versions as package_versions
+    versions = package_versions()
     ex = executor.describe()            # on a cluster the devices are the workers', not this process's
     devices = (dict(device_count=jax.local_device_count(), devices=str(jax.devices())) if "worker_devices" not in ex
                else dict(device_count=sum(ex["worker_devices"]), devices=f"{ex['workers']} workers with "

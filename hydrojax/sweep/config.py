@@ -146,28 +146,34 @@ def _number(value, key):
     return float(value)
 
 
-def load_config(path: str) -> SweepConfig:
-    """Read and validate a sweep config (no simulation, nothing written). Raises ConfigError."""
-    from ..design import parameters
+def read_header(path: str, top_keys) -> tuple[dict, str, str, dict]:
+    """What every hydrojax TOML config shares (sweeps and hydrojax.tune): the file, no unknown top-level key, the
+    name, and ``[base]`` merged over the ``include`` files' ``[base]`` tables (values not yet checked).
+    Returns ``(cfg, folder of the file, name, base)``."""
     cfg = _read_toml(path, "config")
     here = os.path.dirname(os.path.abspath(path))
     for k in cfg:
-        if k not in TOP_KEYS:
-            _fail(f"{k}: unknown top-level key (expected one of {', '.join(sorted(TOP_KEYS))})")
+        if k not in top_keys:
+            _fail(f"{k}: unknown top-level key (expected one of {', '.join(sorted(top_keys))})")
     name = cfg.get("name")
     if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
         _fail(f"name = {name!r}: expected a non-empty string without slashes")
-    table = parameters().set_index("path")
-
     base = {}
     includes = cfg.get("include", [])
     if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
         _fail(f"include = {includes!r}: expected a list of TOML file paths")
     for inc in includes:
         inc_path = inc if os.path.isabs(inc) else os.path.join(here, inc)
-        inc_cfg = _read_toml(inc_path, f"include {inc!r}")
-        base.update(_table(inc_cfg, "base", where=f"include {inc!r}: "))
+        base.update(_table(_read_toml(inc_path, f"include {inc!r}"), "base", where=f"include {inc!r}: "))
     base.update(_table(cfg, "base"))
+    return cfg, here, name, base
+
+
+def load_config(path: str) -> SweepConfig:
+    """Read and validate a sweep config (no simulation, nothing written). Raises ConfigError."""
+    from ..design import parameters
+    cfg, here, name, base = read_header(path, TOP_KEYS)
+    table = parameters().set_index("path")
     for key, value in base.items():
         _check_value(key, value, table, "base")
 

@@ -38,16 +38,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 
 import numpy as np
 
+from ..sweep.config import CATEGORICAL, ConfigError, _table, read_header  # one grammar for every config
 from .loss import TERMS, GainBox, LossSpec, Maneuvers, RunSpec, maneuver_grid
 from .optimize import OptimSpec
 
 __all__ = ["ConfigError", "TuneConfig", "load_config", "build_designs", "CATEGORICAL"]
 
-CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer")}
 TOP_KEYS = {"name", "include", "base", "designs", "gains", "maneuvers", "holdout", "loss", "optimizer",
             "random_search", "memory", "gradient_check", "run"}
 MANEUVER_KEYS = {"amplitude_deg": (1.0, 300.0), "direction": (-1.0, 1.0), "mu_road": (0.05, 1.2),
@@ -56,10 +55,6 @@ LOSS_KEYS = {f.name for f in dataclasses.fields(LossSpec)} - {"weights"}
 OPT_KEYS = {f.name for f in dataclasses.fields(OptimSpec)}
 RUN_KEYS = {f.name for f in dataclasses.fields(RunSpec)} | {"identify"}
 MAX_DESIGNS = 64
-
-
-class ConfigError(ValueError):
-    """A config that cannot run; the message names the key, the value and what was expected."""
 
 
 @dataclasses.dataclass
@@ -88,27 +83,6 @@ class TuneConfig:
 
 def _fail(msg):
     raise ConfigError(msg)
-
-
-def _read_toml(path, what):
-    if not os.path.isfile(path):
-        _fail(f"{what}: no such file {path!r}")
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        _fail(f"{what} {path!r} is not valid TOML: {e}")
-
-
-def _table(cfg, key, allowed=None, where=""):
-    value = cfg.get(key, {})
-    if not isinstance(value, dict):
-        _fail(f"{where}{key}: expected a table, got {type(value).__name__}")
-    if allowed is not None:
-        for k in value:
-            if k not in allowed:
-                _fail(f"{where}{key}.{k}: unknown key (expected one of {', '.join(sorted(allowed))})")
-    return value
 
 
 def _number(value, key, lo=-math.inf, hi=math.inf, what=""):
@@ -194,24 +168,8 @@ def _gains(cfg, table):
 def load_config(path: str) -> TuneConfig:
     """Read and validate a tuning config (no simulation, nothing written). Raises ConfigError."""
     from ..design import parameters
-    cfg = _read_toml(path, "config")
-    here = os.path.dirname(os.path.abspath(path))
-    for k in cfg:
-        if k not in TOP_KEYS:
-            _fail(f"{k}: unknown top-level key (expected one of {', '.join(sorted(TOP_KEYS))})")
-    name = cfg.get("name")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
-        _fail(f"name = {name!r}: expected a non-empty string without slashes")
+    cfg, here, name, base = read_header(path, TOP_KEYS)
     table = parameters().set_index("path")
-
-    base = {}
-    includes = cfg.get("include", [])
-    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
-        _fail(f"include = {includes!r}: expected a list of TOML file paths")
-    for inc in includes:
-        inc_path = inc if os.path.isabs(inc) else os.path.join(here, inc)
-        base.update(_table(_read_toml(inc_path, f"include {inc!r}"), "base", where=f"include {inc!r}: "))
-    base.update(_table(cfg, "base"))
     base = {k: _check_value(k, v, table, "base") for k, v in base.items()}
 
     designs = {}

@@ -12,24 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..fileio import versions
 from .config import TuneConfig
 from .loss import Maneuvers, make_functions
 from .optimize import Tuner
 from . import report as rp
 
 __all__ = ["run_tuning", "tune_designs", "measure_costs", "gradient_memory", "gradient_check"]
-
-
-def _versions():
-    import hydrojax as hj
-    out = {}
-    for mod in ("jax", "jaxlib", "numpy", "optax", "pandas", "matplotlib"):
-        try:
-            out[mod] = __import__(mod).__version__
-        except ImportError:
-            out[mod] = None
-    out["hydrojax"] = hj.__version__
-    return out
 
 
 def _references(cfg: TuneConfig, designs, log):
@@ -345,7 +334,7 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
                  rel_error=gcheck["rel_error"]))))
     rp.write_report_md(os.path.join(out, "report.md"), sections)
     files.append("report.md")
-    run_json = dict(config=cfg.raw, config_path=os.path.relpath(cfg.path), package_versions=_versions(),
+    run_json = dict(config=cfg.raw, config_path=os.path.relpath(cfg.path), package_versions=versions(),
                     devices=str(jax.devices()), timings=timings, simulation_counts=dict(
                         tuner.sim_counts, identify_runs=n_d if ident else 0,
                         gradient_check_runs=(1 + 2 * len(cfg.box.paths)) if gcheck else 0),
