@@ -160,6 +160,7 @@ def tuned_runs(dt, a_ref, k_us, path=TUNED_GAINS):
 
 
 def _upto(g):
+    """The largest amplitude up to which every run of ``g`` passes (deg, as text; 'none')."""
     ok = g.groupby("amplitude_deg")["pass"].all().sort_index()
     first_fail = ok[~ok].index.min() if (~ok).any() else None
     upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
@@ -271,11 +272,7 @@ def render_md(f: pd.DataFrame, info, auth, closing, tuned=None) -> str:
          "| mean energy recovered (kJ) | mean brake energy (kJ) | mean speed loss (km/h) | engine starts |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (drv, mu, c, s), g in f.groupby(["driver", "mu_road", "controller", "strategy"], sort=False):
-        ok = g.groupby("amplitude_deg")["pass"].all().sort_index()
-        first_fail = ok[~ok].index.min() if (~ok).any() else None
-        upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
-        upto = "none" if upto is None or (isinstance(upto, float) and np.isnan(upto)) else f"{upto:.0f}"
-        L.append(f"| {drv} | {mu} | {c} | {s} | {_count(g, 'yaw_stable')} | {_count(g, 'pass')} | {upto} | "
+        L.append(f"| {drv} | {mu} | {c} | {s} | {_count(g, 'yaw_stable')} | {_count(g, 'pass')} | {_upto(g)} | "
                  f"{g['energy_recovered_kj'].mean():.1f} | {g['brake_energy_kj'].mean():.1f} | "
                  f"{g['speed_loss_kmh'].mean():.1f} | {int(g['engine_starts'].sum())} |")
     h = f[(f.driver == "hold") & (f.mu_road == 0.9)]
@@ -306,11 +303,7 @@ def render_md(f: pd.DataFrame, info, auth, closing, tuned=None) -> str:
           "| variant | pass | largest amplitude passing every run up to it (deg) | peak Mz_wheel median (kN m) |",
           "|---|---|---|---|"]
     for name, g in closing.groupby("variant", sort=False):
-        ok = g.set_index("amplitude_deg")["pass"].sort_index()
-        first_fail = ok[~ok].index.min() if (~ok).any() else None
-        upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
-        upto = "none" if upto is None or (isinstance(upto, float) and np.isnan(upto)) else f"{upto:.0f}"
-        L.append(f"| {name} | {_count(g, 'pass')} | {upto} | {g['mz_wheel_max_knm'].median():.1f} |")
+        L.append(f"| {name} | {_count(g, 'pass')} | {_upto(g)} | {g['mz_wheel_max_knm'].median():.1f} |")
     L += ["", "## Energy (hold, mu 0.9)", ""]
     for (c, s), g in h.groupby(["controller", "strategy"], sort=False):
         L.append(f"- {c} / {s}: recovered {g['energy_recovered_kj'].min():.0f}-{g['energy_recovered_kj'].max():.0f} "
