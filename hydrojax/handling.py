@@ -18,7 +18,8 @@ from .scenarios import sine_with_dwell, slowly_increasing_steer
 from .simulate import simulate
 from .vehicle import DEFAULT_DT
 
-__all__ = ["identify", "with_reference", "amplitude_table", "fmvss_series", "summarize", "SUMMARY_METRICS", "SIS_FIT_G"]
+__all__ = ["identify", "with_reference", "amplitude_table", "fmvss_series", "max_pass_amplitude", "summarize",
+           "SUMMARY_METRICS", "SIS_FIT_G"]
 
 SIS_FIT_G = (0.1, 0.375)       # NHTSA: linear regression of lateral acceleration over 0.1-0.375 g
 A_AT_G = 0.3
@@ -126,6 +127,15 @@ SUMMARY_METRICS = {
 }
 
 
+def max_pass_amplitude(runs: pd.DataFrame) -> float:
+    """The largest amplitude (deg) up to which every run of ``runs`` (columns amplitude_deg, pass) passes; NaN if
+    the smallest one already fails."""
+    ok = runs.groupby("amplitude_deg")["pass"].all().sort_index()
+    fails = ok.index[~ok.to_numpy()]
+    below = ok.index[ok.index < fails.min()] if len(fails) else ok.index
+    return float(below.max()) if len(below) else float("nan")
+
+
 def summarize(designs, dt: float = DEFAULT_DT, driver: str = "hold", directions=(1.0, -1.0),
               identify_k_us: bool = True) -> dict:
     """The handling verdict per design for a sweep: SIS (A, K_us), then the whole sine-with-dwell series; one value
@@ -143,14 +153,11 @@ def summarize(designs, dt: float = DEFAULT_DT, driver: str = "hold", directions=
     out["a_ref_deg"], out["k_us_rad_per_g"] = a_ref, ident["k_us_rad_per_g"].to_numpy()
     out["flags"] = np.zeros(n, np.int64)
     for i, g in f.groupby("design"):
-        passed = g.groupby("amplitude_deg")["pass"].all().sort_index()
-        fails = passed.index[~passed.to_numpy()]
-        below = passed.index[passed.index < fails.min()] if len(fails) else passed.index
         out["runs"][i] = len(g)
         out["pass_fraction"][i] = g["pass"].mean()
         out["yaw_stable_fraction"][i] = g["yaw_stable"].mean()
         out["all_pass"][i] = float(g["pass"].all())
-        out["max_pass_amplitude_deg"][i] = below.max() if len(below) else 0.0
+        out["max_pass_amplitude_deg"][i] = np.nan_to_num(max_pass_amplitude(g), nan=0.0)
         out["energy_recovered_kj"][i] = g["regen_kj"].mean()
         out["brake_energy_kj"][i] = g["brake_kj"].mean()
         out["speed_loss_kmh"][i] = g["speed_loss_kmh"].mean()

@@ -68,7 +68,7 @@ def run_table(dt):
     return f, info
 
 
-def authority(dt):
+def authority():
     """Yaw-moment authority (kN m) of the hydrostatic strategies against braking one outer front wheel, from the
     model's own numbers: P/M torque at x = 1 at the HP-LP pressure difference, through the gear, at the tyre radius,
     for one-side reduction from the held cruise torque, at the run's start pressure and at 40 MPa; and the ESC's
@@ -160,11 +160,10 @@ def tuned_runs(dt, a_ref, k_us, path=TUNED_GAINS):
 
 
 def _upto(g):
-    """The largest amplitude up to which every run of ``g`` passes (deg, as text; 'none')."""
-    ok = g.groupby("amplitude_deg")["pass"].all().sort_index()
-    first_fail = ok[~ok].index.min() if (~ok).any() else None
-    upto = ok.index[ok.index < first_fail].max() if first_fail is not None else ok.index.max()
-    return "none" if upto is None or (isinstance(upto, float) and np.isnan(upto)) else f"{upto:.0f}"
+    """The largest amplitude up to which every run of ``g`` passes, as text ('none')."""
+    from ..handling import max_pass_amplitude
+    a = max_pass_amplitude(g)
+    return "none" if np.isnan(a) else f"{a:.0f}"
 
 
 def _count(f, col):
@@ -395,7 +394,7 @@ def write(out_dir, dt):
     """Run everything and write the files; returns the info dict for run.json."""
     t0 = time.perf_counter()
     f, info = run_table(dt)
-    auth = authority(dt)
+    auth = authority()
     closing = closing_runs(dt, info["a_ref_deg"])
     h = f[(f.driver == "hold") & (f.mu_road == 0.9) & (f.controller == "vsc") & (f.strategy == "reduce_one_side")]
     passing = h[h["pass"]].amplitude_deg
