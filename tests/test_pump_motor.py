@@ -199,7 +199,7 @@ def test_table_with_churning_term_and_displacement_scaling():
     linear-interpolation error of omega^2, k_h*h_w^2/4. (b) Scaled to 125 cc by D/D_table: exact for terms linear
     in d, off by (s - s^(2/3)) of the orifice term (s = D/D_table): documented, not hidden."""
     pa = pm.pump_motor_params("manufacturer")
-    pt = pm.pump_motor_params("manufacturer", loss_model="table")
+    pt = pm.pump_motor_params("manufacturer", loss_model="table", table=gen.table_for(pa, "manufacturer"))
     c = pm.prepare(pa)
     h_w = pt.table.t_loss.step[1]
     rng = np.random.default_rng(2)

@@ -118,20 +118,20 @@ class PumpMotorParams:
 
 def pump_motor_params(loss_set_name: str = "pourmovahed_uw", loss_model: str = "analytic",
                       **overrides) -> PumpMotorParams:
-    """Parameters with a named loss set; ``loss_model="table"`` attaches a table generated from that set at the
-    given displacement (the shipped 55 cc/rev file for the default set, otherwise generated in memory)."""
+    """Parameters with a named loss set; ``loss_model="table"`` attaches ``table=`` if given, else the shipped
+    55 cc/rev table of the default set and oil. Other sets or oils need their own table, passed as ``table=``
+    (``hydrojax.datagen.pump_motor_tables.table_for(params)`` generates one in memory; the generator sits above the
+    components, so this module never imports it)."""
     coeffs = loss_set(loss_set_name)
     p = PumpMotorParams(**{**coeffs, **overrides})
     if loss_model == "table":
         table = overrides.get("table")
         if table is None:
-            if loss_set_name == "pourmovahed_uw" and "rho" not in overrides and "nu" not in overrides \
-                    and "beta" not in overrides:
-                table = load_loss_table()
-            else:
-                from ..datagen.pump_motor_tables import generate, table_from_frame   # generator sits above
-                table = table_from_frame(generate(loss_set_name, p.displacement, rho=p.rho, nu=p.nu,
-                                                  beta=p.beta))
+            if loss_set_name != "pourmovahed_uw" or {"rho", "nu", "beta"} & set(overrides):
+                raise ValueError(f"loss_model='table' for loss set {loss_set_name!r} or another oil needs table=: "
+                                 "the shipped table is pourmovahed_uw with the default oil "
+                                 "(hydrojax.datagen.pump_motor_tables.table_for(params) generates one)")
+            table = load_loss_table()
         p = p.replace(table=table, loss_model="table")
     elif loss_model != "analytic":
         raise ValueError(f"loss_model {loss_model!r} not one of {LOSS_MODELS}")

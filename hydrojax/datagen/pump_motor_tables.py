@@ -25,7 +25,7 @@ import pandas as pd
 from ..components.pump_motor import DEFAULT_TABLE, PumpMotorParams, loss_set, loss_table_from_arrays
 from ..units import CC, MPA, RPM
 
-__all__ = ["GRID", "COLUMNS", "generate", "render", "table_from_frame", "output_path", "main"]
+__all__ = ["GRID", "COLUMNS", "generate", "render", "table_from_frame", "table_for", "output_path", "main"]
 
 GRID = dict(abs_x=np.linspace(0.0, 1.0, 11),
             abs_omega=np.linspace(0.0, 6000.0 * RPM, 13),
@@ -83,6 +83,12 @@ def table_from_frame(df: pd.DataFrame):
     axes = [np.unique(df[c].to_numpy()) for c in COLUMNS[:3]]
     return loss_table_from_arrays(*axes, df[COLUMNS[3]].to_numpy().reshape(shape),
                                   df[COLUMNS[4]].to_numpy().reshape(shape), df.attrs["displacement_m3_rev"])
+
+
+def table_for(p: PumpMotorParams, loss_set_name: str = "pourmovahed_uw", grid: dict | None = None):
+    """A loss table generated in memory for ``p``'s displacement and oil from the named loss set (what
+    ``pump_motor_params(name, loss_model="table", table=...)`` takes for sets other than the shipped one)."""
+    return table_from_frame(generate(loss_set_name, p.displacement, grid, rho=p.rho, nu=p.nu, beta=p.beta))
 
 
 def output_path() -> Path:
