@@ -101,11 +101,13 @@ class Design:
 
 
 def paper_design(layout: str = "4WD", loss_set: str = "pourmovahed_uw") -> Design:
-    return _paper_design(layout, loss_set)     # designs are immutable: build each variant once
+    # designs are immutable: build each variant once per precision (tables built with x64 off carry float32 grids,
+    # whose static values would keep such a design out of a float64 batch)
+    return _paper_design(layout, loss_set, jnp.dtype(jnp.result_type(float)).name)
 
 
 @functools.lru_cache(maxsize=None)
-def _paper_design(layout: str, loss_set: str) -> Design:
+def _paper_design(layout: str, loss_set: str, precision: str) -> Design:
     """The paper's truck (SPEC §6), resolved. ``layout``: 4WD (four 55 cc P/Ms), FWD (two front 55 cc P/Ms, the
     paper's 2-motor truck) or FWD-110 (two front 110 cc P/Ms: the same total displacement). ``loss_set``: the P/M loss
     coefficients, ``pourmovahed_uw`` (default) or ``manufacturer``, used by both the wheel P/Ms and the engine pump."""

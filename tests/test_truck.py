@@ -84,6 +84,7 @@ def test_user_cycle_csv_is_validated(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ simulations
 
+@pytest.mark.slow
 def test_udds_excerpt_follows_the_trace_closes_the_audit_and_stays_finite(udds400):
     m, h = udds400
     assert bool(m["trace_ok"][0]) and m["trace_s_outside"][0] == 0.0
@@ -95,6 +96,7 @@ def test_udds_excerpt_follows_the_trace_closes_the_audit_and_stays_finite(udds40
     assert m["brake_kj"][0] < 0.05 * m["regen_kj"][0]            # hydraulic-first braking: friction only at the end
 
 
+@pytest.mark.slow
 def test_fig6_behaviour_in_the_first_400_s(udds400):
     """SPEC §7 Fig. 6: engine cycling while SOC sits in the 30-40 % band; the braking near 125 s lifts SOC well
     above the band with the engine off; the hard acceleration near 190-205 s pushes SOC under the band and the
@@ -112,6 +114,7 @@ def test_fig6_behaviour_in_the_first_400_s(udds400):
     assert soc[hard].min() < 0.30 and p_cmd[hard].max() > 45e3 * 1.1
 
 
+@pytest.mark.slow
 def test_hwfet_excerpt_and_acceleration(paper):
     m, _ = hj.simulate(hj.drive_cycle("hwfet", duration_s=300), paper)
     assert bool(m["trace_ok"][0]) and abs(m["audit_residual_pct"][0]) < 1.0 and m["flags"][0] == 0
@@ -122,6 +125,7 @@ def test_hwfet_excerpt_and_acceleration(paper):
     assert np.isinf(slow["t_0_60_s"][0]) and "target_not_reached" in hj.decode_flags(slow["flags"][0])
 
 
+@pytest.mark.slow
 def test_dt_convergence_at_the_default_dt(paper):
     """SPEC §8: halving dt changes MPG by < 0.5 % and 0-60 by < 1 % (measured on full cycles: 0.04 % UDDS,
     0.01 % HWFET). Here on a 250 s UDDS excerpt and the acceleration run."""
@@ -134,6 +138,7 @@ def test_dt_convergence_at_the_default_dt(paper):
     assert a2["t_0_60_s"][0] == pytest.approx(a1["t_0_60_s"][0], rel=1e-2)
 
 
+@pytest.mark.slow
 def test_float32_and_float64_agree_on_every_metric(paper):
     sc = hj.drive_cycle("udds", duration_s=150)
     m32, _ = hj.simulate(sc, paper, dtype=jnp.float32)
@@ -150,6 +155,7 @@ def test_float32_and_float64_agree_on_every_metric(paper):
         np.testing.assert_allclose(a, b, rtol=5e-3, atol=atol, err_msg=k)
 
 
+@pytest.mark.slow
 def test_batched_equals_single_and_compiles_once(paper):
     designs = [paper, paper.replace(**{"accumulator.volume": 0.09, "reservoir.volume": None}),
                hj.paper_design("FWD-110")]
@@ -166,6 +172,7 @@ def test_batched_equals_single_and_compiles_once(paper):
             np.testing.assert_allclose(mb[k][i], ms[k][0], rtol=1e-9, atol=1e-12, err_msg=k)
 
 
+@pytest.mark.slow
 def test_fwd_rear_wheels_carry_no_torque_and_per_design_start_soc():
     fwd = hj.paper_design("FWD")
     sc = hj.drive_cycle("udds", duration_s=60).replace(soc0=jnp.asarray([0.4, 0.6]))
@@ -174,6 +181,7 @@ def test_fwd_rear_wheels_carry_no_torque_and_per_design_start_soc():
     assert m["soc_start"] == pytest.approx([0.4, 0.6], abs=1e-5)
 
 
+@pytest.mark.slow
 def test_loss_minimising_allocation_lowers_the_machine_losses(paper):
     """At light load fewer machines at higher displacement lose less (SPEC §4 option)."""
     lm = paper.replace(allocation=paper.allocation.replace(loss_minimising=True))
@@ -182,3 +190,12 @@ def test_loss_minimising_allocation_lowers_the_machine_losses(paper):
     opt, _ = hj.simulate(sc, lm)
     assert bool(opt["trace_ok"][0]) and abs(opt["audit_residual_pct"][0]) < 1.0
     assert opt["audit_pm_loss_kj"][0] < 0.9 * base["audit_pm_loss_kj"][0]
+
+
+def test_paper_designs_built_in_either_precision_stack_together():
+    """A float32 sweep task (x64 off) that built a paper design first must not keep it out of a float64 batch: the
+    cached design is per precision (its tables' static grids are in that precision)."""
+    import jax
+    with jax.enable_x64(False):
+        hj.paper_design("FWD")
+    assert len(hj.check_rules(hj.stack_designs([hj.paper_design("FWD"), hj.paper_design("FWD-110")]))) == 2
