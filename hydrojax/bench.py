@@ -45,9 +45,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import bench_vehicle
-from .fileio import write_atomic as _write_atomic
+from .fileio import OutputError, check_file, check_writable, run_cli, write_atomic as _write_atomic
 from .design import paper_design, stack_designs
+from .models import model_of
+from .numerics import cast_floats
 from .scenarios import drive_cycle
+from .devices import use_host_devices
 
 sim = importlib.import_module("hydrojax.simulate")   # the module: the package attribute `simulate` is the function
 
@@ -130,15 +133,14 @@ def make_designs(n: int):
 
 
 def _steps(scen, dt) -> tuple[int, float]:
-    block_steps, blocks_per_s = sim._block_steps(dt, None)
-    n_blocks = int(round(scen.duration_s * blocks_per_s))
+    block_steps, n_blocks = sim.step_count(scen, dt)
     return n_blocks * block_steps, n_blocks * block_steps * dt
 
 
 def _prepared(designs, scen, dtype):
     """(model, prepared designs, initial states), batched, exactly as ``simulate``'s per-design run builds them."""
-    designs = sim._cast(designs, dtype)
-    model = sim._model(designs)
+    designs = cast_floats(designs, dtype)
+    model = model_of(designs)
     groups = scen.groups
 
     def one(d):
@@ -152,15 +154,11 @@ def _prepared(designs, scen, dtype):
 def _step_fn(model, scen, dt, dtype):
     """One step of every design: ``vmap`` of ``model.step`` with the scenario's inputs at step ``k``."""
     groups = scen.groups
-    from .truck import TruckInputs
+    scen = cast_floats(scen, dtype)
 
     def step_all(pp, s, k, trace):
         def one(p, st):
-            t_end = (k + 1).astype(dtype) * dt
-            zero = jnp.zeros((), dtype)
-            u = TruckInputs(v_ref=sim._interp_trace(trace, t_end, scen.trace_dt),
-                            v_ref_ahead=sim._interp_trace(trace, t_end + p.design.driver.preview_s, scen.trace_dt),
-                            pedal=zero, use_pedal=jnp.asarray(scen.use_pedal, dtype), steer=zero)
+            u = sim.step_inputs(scen.replace(trace=trace), p.design, dt, dtype)(k)
             return model.step(p, st, u, dt, groups)
         return jax.vmap(one)(pp, s)
     return step_all
@@ -197,9 +195,9 @@ def time_truck_step(designs, scen, dt, steps, shard: bool, dtype=DTYPE, repeats=
     """ns per design-step of the bare truck step in a ``lax.scan`` (no blocks, sums, monitors or metrics), on one
     device or sharded over all of them like ``simulate``."""
     n = int(np.asarray(designs.vehicle.chassis.mass).shape[0])
-    designs = sim._cast(designs, dtype)
+    designs = cast_floats(designs, dtype)
     if shard:
-        designs, _, _ = sim._shard(designs, n)
+        designs, _, _ = sim.shard_batch(designs, n)
     model, pp, s0 = _prepared(designs, scen, dtype)
     trace = jnp.asarray(scen.trace, dtype)
     step_all = _step_fn(model, scen, dt, dtype)
@@ -308,7 +306,7 @@ def report(records: list[dict], run: dict) -> str:
     records = _simulate_records(records)
     here = [r for r in records if _key(r) in run["keys"]]
     lines = [
-        "# Simulator throughput (`python -m hydrojax.bench`)", "",
+        TITLE, "",
         f"Command: `{run['command']}`", "",
         "## Machine", "",
         f"- device: {run['device']} (`jax.devices()`: {n_dev} x `{jax.devices()[0].device_kind}`; JAX "
@@ -389,6 +387,7 @@ def report(records: list[dict], run: dict) -> str:
 # --------------------------------------------------------------------------------------------------- the executors
 
 EXECUTOR_SECTION = "## Executors: one sweep, local vs Dask"
+TITLE = "# Simulator throughput (`python -m hydrojax.bench`)"      # bench.md's first line (or EXECUTOR_SECTION's)
 
 _SWEEP_TOML = """name = "bench"
 [variations]
@@ -422,13 +421,11 @@ def _sweep_config(folder, cycle, duration, dt, designs, chunk):
         name, t, v = load_cycle(cycle)
         keep = t <= duration + 1e-9
         path = os.path.join(folder, f"{name}_{duration:g}s.csv")
-        with open(path, "w", encoding="utf-8") as f:
-            f.write("time_s,speed_mps\n" + "".join(f"{a:g},{b:.6f}\n" for a, b in zip(t[keep], v[keep])))
+        _write_atomic(path, "time_s,speed_mps\n" + "".join(f"{a:g},{b:.6f}\n" for a, b in zip(t[keep], v[keep])))
         cycle = path
     cfg_path = os.path.join(folder, "bench_sweep.toml")
     scen = drive_cycle(cycle)
-    with open(cfg_path, "w", encoding="utf-8") as f:
-        f.write(_SWEEP_TOML.format(designs=designs, cycle=cycle, name=scen.name, chunk=chunk, dt=float(dt)))
+    _write_atomic(cfg_path, _SWEEP_TOML.format(designs=designs, cycle=cycle, name=scen.name, chunk=chunk, dt=float(dt)))
     return load_config(cfg_path), scen
 
 
@@ -570,7 +567,33 @@ def _parse_batches(s: str) -> list[int]:
     return out
 
 
+def _read_records(path):
+    """The records of an existing bench.json ([] if there is none); OutputError if it is not one."""
+    if not os.path.exists(path):
+        return []
+    with open(path, encoding="utf-8") as f:
+        try:
+            records = json.load(f)
+        except ValueError as e:
+            raise OutputError(f"{path!r} is not a bench.json ({e}): refusing to overwrite it; choose another "
+                              f"--out-dir") from None
+    if not isinstance(records, list) or not all(isinstance(r, dict) and "executor" in r for r in records):
+        raise OutputError(f"{path!r} is not a bench.json (a list of records): refusing to overwrite it; choose "
+                          f"another --out-dir")
+    return records
+
+
+def _fail(msg: str) -> int:
+    print(f"hydrojax.bench: error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
+    use_host_devices()            # measure what the sweep runs: batches split over the CPU cores
+    return run_cli("hydrojax.bench", _main, argv)
+
+
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--batches", type=_parse_batches, default=_parse_batches(DEFAULT_BATCHES),
                     help=f"comma-separated batch sizes (default {DEFAULT_BATCHES})")
@@ -598,21 +621,22 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     command = "python -m hydrojax.bench " + " ".join(sys.argv[1:] if argv is None else argv)
     json_path, md_path = os.path.join(args.out_dir, "bench.json"), os.path.join(args.out_dir, "bench.md")
+    old = _read_records(json_path)       # before anything is timed: the files it may overwrite, the cycle
+    check_file(md_path, TITLE, EXECUTOR_SECTION)
+    check_writable(args.out_dir)
+    try:
+        scen = drive_cycle(args.cycle, duration_s=args.duration)
+    except ValueError as e:
+        return _fail(str(e))
     if args.dask or args.only:
         try:
             import distributed  # noqa: F401
         except ImportError:
-            print("hydrojax.bench: error: --dask and --only dask need Dask.distributed: pip install -e \".[dask]\"",
-                  file=sys.stderr)
-            return 2
+            return _fail("--dask and --only dask need Dask.distributed: pip install -e \".[dask]\"")
     exec_args = dict(cycle=args.cycle, duration=args.duration, dt=args.dt, designs=args.sweep_designs,
                      chunk=args.sweep_chunk, workers=args.workers, repeats=args.sweep_repeats)
     if args.only == "dask":
         new = run_executors(**exec_args)
-        old = []
-        if os.path.exists(json_path):
-            with open(json_path, encoding="utf-8") as f:
-                old = json.load(f)
         records = merge(old, new)
         _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
         md = ""
@@ -624,7 +648,6 @@ def main(argv=None) -> int:
         print(f"written {json_path} ({len(records)} records) and {md_path}", flush=True)
         return 0
 
-    scen = drive_cycle(args.cycle, duration_s=args.duration)
     device = device_description()
     steps, sim_s = _steps(scen, args.dt)
     print(f"hydrojax.bench: {device}; cycle {scen.name}, {sim_s:g} s ({steps} steps of {args.dt:g} s); "
@@ -655,10 +678,7 @@ def main(argv=None) -> int:
         for what, ns, nd in run["breakdown"]:
             print(f"    {what}: {ns:.1f} ns/design-step on {nd} device(s)", flush=True)
 
-    records = new
-    if args.append and os.path.exists(json_path):
-        with open(json_path, encoding="utf-8") as f:
-            records = merge(json.load(f), new)
+    records = merge(old, new) if args.append else new
     _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
     _write_atomic(md_path, report(records, run))
     print(f"written {json_path} ({len(records)} records) and {md_path}", flush=True)

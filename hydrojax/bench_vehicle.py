@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import vehicle as V
+from .devices import use_host_devices
 
 
 def _flops(fn, *args):
@@ -75,6 +76,7 @@ def table(rows, info) -> str:
 
 
 def main(argv=None) -> int:
+    use_host_devices()            # batches split over the CPU cores, as the sweep runs them
     ap = argparse.ArgumentParser(prog="python -m hydrojax.bench_vehicle", description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--steps", type=int, default=500)
@@ -87,8 +89,8 @@ def main(argv=None) -> int:
     text = table(rows, info)
     print(text)
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as f:
-            f.write(text)
+        from .fileio import write_atomic
+        write_atomic(args.out, text)
         print(f"written to {args.out}")
     return 0
 

@@ -3,10 +3,11 @@
 ``jnp.where`` alone leaks NaN into gradients when the untaken branch is singular (sqrt at 0, x**-0.25 at 0,
 division by 0), so singular expressions are evaluated on a masked, safe operand (the double-where pattern).
 """
+import jax
 import jax.numpy as jnp
 
 __all__ = ["safe_mask", "safe_sqrt", "safe_pow", "smooth_abs", "smooth_sign", "smooth_max", "smooth_min",
-           "smooth_clip", "smooth_step", "safe_div"]
+           "smooth_clip", "smooth_step", "safe_div", "cast_floats"]
 
 
 def safe_mask(mask, fn, operand, placeholder=0.0):
@@ -61,3 +62,11 @@ def safe_div(num, den, eps):
     """num / den with |den| kept >= eps (sign of den kept; den = 0 counts as positive)."""
     sign = jnp.where(den >= 0.0, 1.0, -1.0)
     return num / (sign * jnp.maximum(jnp.abs(den), eps))
+
+
+def cast_floats(tree, dtype):
+    """Every floating leaf of ``tree`` as ``dtype`` (integer and boolean leaves kept)."""
+    def f(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+    return jax.tree_util.tree_map(f, tree)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .cycles import load_cycle
 from .params import pytree_dataclass, state, static
-from .truck import FULL, STRAIGHT, Groups
+from .models.base import FULL, STRAIGHT, Groups
 from .units import MPH
 
 __all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "LABELS"]

@@ -2,9 +2,12 @@
 import json
 import math
 
+import pytest
+
 import hydrojax.bench as bench
 
 
+@pytest.mark.slow
 def test_bench_tiny(tmp_path, capsys):
     out = tmp_path / "reports"
     # batches 1 and 2 pad to the same shape on 2 CPU devices: one compile of the simulate program

@@ -41,6 +41,7 @@ def hwfet_excerpt():
     return hj.simulate(hj.drive_cycle("hwfet", duration_s=200), conventional_design(), log_every=1.0)
 
 
+@pytest.mark.slow
 def test_lockup_in_top_gear_and_the_audit_closes(hwfet_excerpt):
     m, h = hwfet_excerpt
     assert bool(m["trace_ok"][0]) and m["flags"][0] == 0
@@ -55,6 +56,7 @@ def test_lockup_in_top_gear_and_the_audit_closes(hwfet_excerpt):
     assert m["audit_driveline_loss_kj"][0] > 0.0 and m["audit_gear_loss_kj"][0] > 0.0
 
 
+@pytest.mark.slow
 def test_udds_excerpt_and_acceleration():
     c = conventional_design()
     m, _ = hj.simulate(hj.drive_cycle("udds", duration_s=200), c)

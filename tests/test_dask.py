@@ -98,6 +98,7 @@ def dask_run(setup, cluster):
     return d / "dask", client.run(_traces)
 
 
+@pytest.mark.slow
 def test_same_results_as_the_local_executor(setup, dask_run):
     cfg, d, cache = setup
     out, _ = dask_run
@@ -125,6 +126,7 @@ def test_same_results_as_the_local_executor(setup, dask_run):
             assert a[c].equals(b[c]), c
 
 
+@pytest.mark.slow
 def test_resume_on_the_cluster_reuses_the_warm_workers(setup, cluster, dask_run):
     cfg, d, cache = setup
     cl, client = cluster
@@ -153,6 +155,7 @@ def _die_once(marker, index):
     return hook
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_task_loses_nothing(setup, cluster, dask_run):
     cfg, d, cache = setup
     cl, client = cluster
@@ -184,6 +187,7 @@ def test_an_unreachable_scheduler_fails_fast_and_writes_nothing(setup, capsys):
     cfg, d, cache = setup
     out = d / "unreachable"
     out.mkdir()
+    (out / ".hydrojax-output").write_text('{"tool": "hydrojax.sweep"}')      # an earlier sweep: --force may delete it
     (out / "keep.txt").write_text("an earlier sweep")
     address = f"tcp://127.0.0.1:{_closed_port()}"
     t0 = time.perf_counter()
@@ -191,7 +195,7 @@ def test_an_unreachable_scheduler_fails_fast_and_writes_nothing(setup, capsys):
     assert time.perf_counter() - t0 < 10.0
     err = capsys.readouterr().err
     assert address in err and "cannot reach" in err and "Traceback" not in err
-    assert sorted(os.listdir(out)) == ["keep.txt"]             # --force deleted nothing: connect comes first
+    assert sorted(os.listdir(out)) == [".hydrojax-output", "keep.txt"]      # --force deleted nothing: connect first
 
 
 @pytest.mark.parametrize("scheduler, message", [

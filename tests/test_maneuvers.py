@@ -8,6 +8,7 @@ from hydrojax.scenarios import sine_with_dwell
 from hydrojax.units import DEG
 
 
+@pytest.mark.slow
 def test_sine_with_dwell_left_and_right_mirror_each_other_and_close_the_audit():
     d = hj.paper_design()
     sc = sine_with_dwell(40.0, 1.0, after_cos_s=2.0)

@@ -102,6 +102,7 @@ def clean_run(tmp_path_factory, cycles):
     return cfg, d / "out", TRACE_COUNT["n"] - before
 
 
+@pytest.mark.slow
 def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
     cfg, out, traces = clean_run
     for f in ("results.csv", "pareto.csv", "report.md", "pareto.png", "run.json"):
@@ -115,6 +116,7 @@ def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
     assert len(pd.read_csv(out / "pareto.csv")) >= 1
 
 
+@pytest.mark.slow
 def test_same_config_same_numbers_and_resume_after_an_interruption(tmp_path, cycles, clean_run):
     cfg, out_clean, _ = clean_run
     out = tmp_path / "out"
@@ -135,6 +137,7 @@ def test_same_config_same_numbers_and_resume_after_an_interruption(tmp_path, cyc
     assert TRACE_COUNT["n"] == before                          # compiled programs reused
 
 
+@pytest.mark.slow
 def test_a_diverging_design_is_marked_and_its_chunk_mates_are_unchanged(tmp_path, cycles, clean_run):
     cfg, out_clean, _ = clean_run
     c = load_config(cfg)
@@ -152,6 +155,7 @@ def test_a_diverging_design_is_marked_and_its_chunk_mates_are_unchanged(tmp_path
     pd.testing.assert_frame_equal(a, b, check_dtype=False)   # a column with the invalid row is object-typed
 
 
+@pytest.mark.slow
 def test_nan_that_passes_validation_is_diverged(tmp_path, cycles):
     """A design whose simulation produces NaN (rules cannot see it) gets status 'diverged'."""
     import jax.numpy as jnp
@@ -171,6 +175,7 @@ def test_nan_that_passes_validation_is_diverged(tmp_path, cycles):
     assert (df[df.design_id != "d00002"].status == "ok").all()
 
 
+@pytest.mark.slow
 def test_invalid_designs_are_reported_not_fatal(tmp_path, cycles, capsys):
     cfg = write_cfg(tmp_path, cycles, **{"\"power.p_threshold\" = [40e3, 50e3]":
                                          "\"accumulator.p_precharge\" = [13e6, 36e6]",
@@ -183,10 +188,11 @@ def test_invalid_designs_are_reported_not_fatal(tmp_path, cycles, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_show_and_dry_run(clean_run, tmp_path, capsys):
     cfg, out, _ = clean_run
     assert main(["show", str(out), "--design", "d00001", "--out", str(tmp_path / "show")]) == 0
-    assert sorted(os.listdir(tmp_path / "show")) == ["hwfet60.png", "udds60.png"]
+    assert sorted(os.listdir(tmp_path / "show")) == [".hydrojax-output", "hwfet60.png", "udds60.png"]
     assert main(["show", str(out), "--design", "d99999"]) == 2
     assert main([cfg, "--dry-run"]) == 0
     assert "6 designs" in capsys.readouterr().out
@@ -212,6 +218,7 @@ def test_handling_config_errors_name_the_key(tmp_path, cycles, capsys, handling,
     assert message in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_handling_scenario_gives_one_verdict_per_design(tmp_path, cycles):
     """SIS -> A -> the sine-with-dwell series per design, its metrics objectives can use; the conventional
     reference has no stability control (NaN, not a failure)."""
@@ -228,6 +235,7 @@ def test_handling_scenario_gives_one_verdict_per_design(tmp_path, cycles):
     assert conv["status"] == "ok" and math.isnan(conv["handling.pass_fraction"])
 
 
+@pytest.mark.slow
 def test_sweep_tunes_each_design_when_asked(tmp_path, cycles, capsys):
     """[tune] config: every valid design gets its own gains from hydrojax.tune before it runs; the row records them.
     Uses the shipped smoke tuning config (two designs, three Adam steps)."""

@@ -40,6 +40,7 @@ def test_maneuver_grid_crosses_every_list_and_pads_to_a_fixed_batch():
     assert [n for _, n in parts] == [10, 10, 4] and all(len(p) == 10 for p, _ in parts)
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences_in_float64_on_a_full_sine_with_dwell():
     """The shipped loss (every term, the log-sum-exp peak and softplus margins) w.r.t. the five tuned VSC leaves, on
     a whole 120 deg sine with dwell (4.93 s, 493 steps, mu 0.9): reverse mode through the checkpointed scan against
@@ -52,6 +53,7 @@ def test_gradient_matches_central_differences_in_float64_on_a_full_sine_with_dwe
     assert check["max_rel_error"] < 1e-3, check
 
 
+@pytest.mark.slow
 def test_smoke_command_tunes_two_designs_at_once_and_writes_an_includable_gains_toml(tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main([SMOKE, "--out", str(out)]) == 0

@@ -63,6 +63,7 @@ def step_steer(n, dt, amp, t0=0.5, ramp=0.15):
 
 # ---------------------------------------------------------------------------------------------------- coast-down
 
+@pytest.mark.slow
 def test_coast_down_analytic_energy_and_slip(pv):
     """100 km/h to rest with no torque against m_eff dv/dt = -(0.5 rho CdA v^2 + f_rr m g), closed form."""
     p = pv.params
@@ -118,6 +119,7 @@ def _straight_program(n):
     return np.stack([tf, tr], 1), np.stack([bf, br], 1)
 
 
+@pytest.mark.slow
 def test_straight_runs_are_symmetric_and_reduction_is_exact(pv):
     n = int(round(11.0 / DT))
     t_axle, b_axle = _straight_program(n)
@@ -227,6 +229,7 @@ def test_steady_cornering_bicycle_gain_and_understeer_gradient():
 
 # ---------------------------------------------------------------------------------------------------- rest and stops
 
+@pytest.mark.slow
 def test_standstill_holds_and_gradients_are_finite(pv):
     n = int(round(60.0 / DT))
     s0 = V.initial_state(pv, 0.0)
@@ -284,6 +287,7 @@ def sine_with_dwell(n, dt, amp, t0=0.5):
         t < 1.5714, -amp, jnp.where(t < 1.9286, amp * jnp.sin(w * (t - 0.5)), 0.0))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["step_1.5deg_cruise", "swd_3.3deg_coast"])
 def test_dt_convergence(pv, case):
     """5 s at 80 km/h: a step steer (1.5 deg road wheel, ~0.45 g) under a cruise torque, and a sine with dwell
@@ -315,6 +319,7 @@ def _short_step_steer(pv, n=150):
     return final
 
 
+@pytest.mark.slow
 def test_vmap_over_designs_equals_loop():
     designs = [V.vehicle_params(mass=m_, izz=izz) for m_, izz in ((3629.0, 10650.0), (3000.0, 9000.0),
                                                                   (4200.0, 13000.0))]
@@ -333,6 +338,7 @@ _final_r = jax.jit(_final_yaw_rate)
 _final_r_grad = jax.jit(jax.grad(_final_yaw_rate, argnums=(0, 1, 2)))
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences():
     """d(final yaw rate of a 1.5 s step steer)/d(mass, Izz, mu_road): finite, = central FD (rel. step 1e-4) within
     1e-4 relative (float64; nothing switches in this run, so the discrete map is smooth)."""
@@ -349,6 +355,7 @@ def test_gradients_match_finite_differences():
         assert abs(g - fd) <= 1e-4 * abs(fd), (name, g, fd)
 
 
+@pytest.mark.slow
 def test_float32_runs_agree_with_float64(pv):
     """float32 (the default dtype of sweeps): no NaN, step steer and coast within 0.5 % of float64."""
     n = 300

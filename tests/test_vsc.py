@@ -110,6 +110,7 @@ def test_brake_esc_wheel_choice_and_abs_release():
 
 # ------------------------------------------------------------------------------------------------ integrated
 
+@pytest.mark.slow
 def test_identify_reference_angle_and_understeer_gradient():
     ident = handling.identify([hj.paper_design()])
     a, k = float(ident["a_ref_deg"][0]), float(ident["k_us_rad_per_g"][0])
@@ -136,6 +137,7 @@ def series_4a():
     return sc, ds, m, h, TRACE_COUNT["n"] - n0
 
 
+@pytest.mark.slow
 def test_all_strategies_in_one_program_and_no_recompile(series_4a):
     sc, ds, m, _, traces = series_4a
     assert traces == 1
@@ -146,6 +148,7 @@ def test_all_strategies_in_one_program_and_no_recompile(series_4a):
     assert np.all(m["flags"] == 0) and np.all(np.abs(m["audit_residual_pct"]) < 1.0)
 
 
+@pytest.mark.slow
 def test_in_scan_fmvss_metrics_equal_the_numpy_definitions(series_4a):
     sc, _, m, h, _ = series_4a
     t = h["time_s"]
@@ -159,6 +162,7 @@ def test_in_scan_fmvss_metrics_equal_the_numpy_definitions(series_4a):
         assert m["lateral_disp_m"][i] == pytest.approx(disp, rel=2e-3)
 
 
+@pytest.mark.slow
 def test_hydrostatic_vsc_stabilises_and_recovers_energy_like_fig8(series_4a):
     sc, _, m, h, _ = series_4a
     none, vsc1, esc = 0, 1, 5
@@ -174,6 +178,7 @@ def test_hydrostatic_vsc_stabilises_and_recovers_energy_like_fig8(series_4a):
     assert m["brake_kj"][esc] > 50.0 and m["regen_kj"][esc] == pytest.approx(0.0, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_left_and_right_mirror_with_vsc():
     d = hj.paper_design()
     sc = sine_with_dwell(100.0, 1.0, reference_deg=A_REF, after_cos_s=1.0)
@@ -183,6 +188,7 @@ def test_left_and_right_mirror_with_vsc():
     assert m["yaw_ratio_1s"][0] == pytest.approx(m["yaw_ratio_1s"][1], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_metrics_converge_in_dt():
     """SPEC §8: halving dt (and a 4x smaller reference) moves yaw-rate ratios < 1 point, displacement < 2 %."""
     d = hj.paper_design()
@@ -195,6 +201,7 @@ def test_metrics_converge_in_dt():
         assert res[dt]["lateral_disp_m"][0] == pytest.approx(ref["lateral_disp_m"][0], rel=0.02)
 
 
+@pytest.mark.slow
 def test_gradients_wrt_gains_are_finite():
     d = hj.paper_design()
     sc = sine_with_dwell(4.0 * A_REF, 1.0, reference_deg=A_REF, lead_s=0.2, after_cos_s=0.5)
@@ -202,7 +209,7 @@ def test_gradients_wrt_gains_are_finite():
     def loss(g):
         out, _ = trajectory(sc, d.replace(**{"vsc.kp": g[0], "vsc.ki": g[1], "vsc.kd": g[2],
                                              "vsc.dead_band": g[3]}))
-        mm = out["mon"].maneuver
+        mm = out.maneuver
         return mm.err2 + mm.beta2 + 1e-10 * mm.mz2 + mm.speed_loss
     g = jax.jit(jax.grad(loss))(jnp.array([P.kp, P.ki, P.kd, P.dead_band], jnp.float32))
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0.0)
@@ -215,6 +222,7 @@ def test_amplitude_series_padded_to_a_static_maximum_and_masked():
     assert np.all(amps[1][~mask[1]] == amps[1][mask[1]][-1])                 # padding repeats a valid run
 
 
+@pytest.mark.slow
 def test_hold_keeps_the_entry_throttle_and_coast_releases_it():
     d = hj.paper_design().replace(**{"vsc.controller": 0.0})
     k0 = 100                                                                  # steer starts at 1.0 s

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..components import line
 from ..components import pump_motor as pm
+from ..fileio import save_figure
 from ..units import CC, MPA, RPM
 
 __all__ = ["REFERENCE_POINTS", "X_GRID", "RPM_GRID", "DP_GRID_MPA", "reference_points", "efficiency_grid",
@@ -106,8 +107,7 @@ def efficiency_figure(path: str) -> str:
             ax.set_ylabel("|x|")
             fig.colorbar(cs, ax=ax, label="overall efficiency (%)")
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

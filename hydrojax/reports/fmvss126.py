@@ -13,7 +13,8 @@ import time
 import numpy as np
 import pandas as pd
 
-from ..fileio import write_atomic
+from .. import fmvss126 as fm
+from ..fileio import save_figure, write_atomic
 
 COLUMNS = ["controller", "strategy", "mu_road", "driver", "amplitude_deg", "direction", "yaw_ratio_1s",
            "yaw_ratio_175s", "lateral_disp_m", "yaw_stable", "pass", "energy_recovered_kj", "brake_energy_kj",
@@ -265,8 +266,10 @@ def render_md(f: pd.DataFrame, info, auth, closing, tuned=None) -> str:
          "within 3 s at 3.5A, so that option, `speed_pi`, is available but not the default); `coast` = throttle "
          "released, no regeneration (FMVSS).", "",
          "## Runs meeting the criteria", "",
-         "yaw_stable = both yaw-rate ratios (<= 0.35 at COS + 1 s, <= 0.20 at COS + 1.75 s); pass = yaw_stable and, "
-         "from 5A up, lateral displacement >= 1.52 m at BOS + 1.07 s (GVWR 3629 kg > 3500 kg).", "",
+         f"yaw_stable = both yaw-rate ratios (<= {fm.YAW_RATIO_1S_MAX:.2f} at COS + {fm.T_RATIO_1S:g} s, "
+         f"<= {fm.YAW_RATIO_175S_MAX:.2f} at COS + {fm.T_RATIO_175S:g} s); pass = yaw_stable and, from "
+         f"{fm.DISPLACEMENT_FROM_A:.0f}A up, lateral displacement >= {fm.DISPLACEMENT_HEAVY_M} m at BOS + "
+         f"{fm.DISPLACEMENT_DELAY_S} s (GVWR 3629 kg > {fm.GVWR_LIGHT_KG:.0f} kg).", "",
          "| driver | mu | controller | strategy | yaw_stable | pass | largest amplitude passing every run up to it (deg) "
          "| mean energy recovered (kJ) | mean brake energy (kJ) | mean speed loss (km/h) | engine starts |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -360,7 +363,7 @@ def figures(out_dir, dt, a_ref, amplitude_deg):
     ax[1].set_title("(b) side-slip")
     fig.tight_layout()
     p7 = os.path.join(out_dir, "fig7.png")
-    fig.savefig(p7, dpi=110)
+    save_figure(fig, p7, dpi=110)
     plt.close(fig)
 
     i = 1
@@ -385,7 +388,7 @@ def figures(out_dir, dt, a_ref, amplitude_deg):
     fig.suptitle(f"Hydrostatic VSC (reduce_one_side) in the {amplitude_deg:.0f} deg sine with dwell (Fig. 8)")
     fig.tight_layout()
     p8 = os.path.join(out_dir, "fig8.png")
-    fig.savefig(p8, dpi=110)
+    save_figure(fig, p8, dpi=110)
     plt.close(fig)
     return [p7, p8]
 

@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from ..fileio import write_atomic
+from ..fileio import save_figure, write_atomic
+from ..devices import use_host_devices
 
 EPA_LABEL = {"udds": 14.0, "hwfet": 18.0}          # 2009-10 F-150 4WD 4.6 L, fueleconomy.gov (SPEC §6)
 PAPER = {("4WD", "udds"): 36.0, ("4WD", "hwfet"): 10.0, ("FWD", "udds"): 56.0, ("FWD", "hwfet"): 25.0}
@@ -225,12 +226,18 @@ def fig6(out_dir, dt):
     a.set_title("(d) engine operating points on its BSFC map (g/kWh)")
     fig.tight_layout()
     path = os.path.join(out_dir, "fig6.png")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
 
 def main(argv=None) -> int:
+    from ..fileio import run_cli
+    use_host_devices()            # split each batch over the CPU cores (before JAX starts)
+    return run_cli("hydrojax.reports.paper", _main, argv)
+
+
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.paper", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join("reports", "paper"))
     ap.add_argument("--dt", type=float, default=None, help="step (s); default hydrojax.DEFAULT_DT")
@@ -241,14 +248,16 @@ def main(argv=None) -> int:
     import pandas as pd
 
     import hydrojax as hj
+    from ..fileio import check_output, check_writable, read_json, write_marker
     dt = hj.DEFAULT_DT if args.dt is None else args.dt
+    check_output(args.out)              # it overwrites its files: never in a folder hydrojax did not write
+    check_writable(args.out)
     os.makedirs(args.out, exist_ok=True)
+    write_marker(args.out, "hydrojax.reports.paper")
     t0 = time.perf_counter()
     run_path = os.path.join(args.out, "run.json")
-    run = {}
-    if os.path.exists(run_path):
-        with open(run_path, encoding="utf-8") as f:
-            run = json.load(f)
+    run = read_json(run_path) if os.path.exists(run_path) else {}
+    run = run if isinstance(run, dict) else {}          # an unreadable one of ours is rewritten
     run.update(commit=_commit(), dt_s=dt)
     written = []
     if args.only in (None, "table1"):

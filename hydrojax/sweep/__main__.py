@@ -1,11 +1,15 @@
 """``python -m hydrojax.sweep CONFIG``: run a design sweep and write its Pareto report.
 
     python -m hydrojax.sweep sweeps/quick.toml [--out DIR] [--resume | --force] [--dry-run] [--cache DIR]
-                                               [--scheduler tcp://HOST:PORT | local:N]
+                                               [--scheduler tcp://HOST:PORT | local:N] [--max-designs N]
     python -m hydrojax.sweep show OUT --design ID [--out DIR]
 
-Exit codes: 0 done, 1 a task the cluster could not finish (finished chunks kept; continue with --resume), 2 bad config
-or arguments, or a scheduler that cannot be reached (nothing written), 130 interrupted (finished chunks kept;
+The output folder is marked as hydrojax output (``.hydrojax-output``, written first); ``--force`` deletes only a
+marked or empty folder, ``--resume`` continues only a folder of this hydrojax version and config.
+
+Exit codes: 0 done, 1 a task the cluster could not finish or a file that could not be read or written (finished
+chunks kept; continue with --resume), 2 bad config or arguments, a sweep over --max-designs, an output folder that is
+not hydrojax's, or a scheduler that cannot be reached (nothing written), 130 interrupted (finished chunks kept;
 continue with --resume).
 """
 from __future__ import annotations
@@ -13,9 +17,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
-import shutil
 import sys
 import time
+from ..devices import use_host_devices
+
+MAX_DESIGNS = 1_000_000      # default --max-designs: about a day on 2 CPU cores for the paper's scenarios
+DESIGN_BYTES = 8_000         # this process's memory per design: its results row (~1.5 kB in pandas, ~2 kB of CSV in
+                             # reports/sweeps/paper) held about three times while results.csv is assembled
 
 
 def _fail(msg: str) -> int:
@@ -24,48 +32,69 @@ def _fail(msg: str) -> int:
 
 
 def _config_hash(cfg) -> str:
+    from .config import config_files
     h = hashlib.sha256()
-    with open(cfg.path, "rb") as f:
-        h.update(f.read())
-    for inc in cfg.raw.get("include", []):
-        p = inc if os.path.isabs(inc) else os.path.join(os.path.dirname(cfg.path), inc)
+    for p in config_files(cfg.path):
         with open(p, "rb") as f:
             h.update(f.read())
     return h.hexdigest()
 
 
-def _estimate(cfg, n):
-    """Rough run time: simulated design-seconds over the measured throughput (reports/bench.json if present)."""
-    import json
+# Throughput behind the time estimates: design-seconds per second of the dynamic model at batch 1024 on UDDS, as
+# `python -m hydrojax.bench --batches 1024` measured it on a 2-core CPU (reports/bench.md). A constant, not a read of
+# reports/bench.json: an installed package has no reports folder, and an estimate needs no file to go wrong.
+REFERENCE_RATE = 30400.0
 
+
+def _estimate(cfg, n):
+    """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`)."""
     import hydrojax as hj
-    rate = 25000.0
-    bench = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.pardir, "reports",
-                         "bench.json")
-    if os.path.exists(bench):
-        with open(bench) as f:
-            recs = [r for r in json.load(f)            # the simulate rows, not the executor comparison's
-                    if r.get("executor") == "local" and r.get("bench", "simulate") == "simulate"]
-        if recs:
-            rate = max(recs, key=lambda r: -abs(r["batch"] - cfg.chunk))["design_s_per_s"]
+    rate = REFERENCE_RATE
     seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
     chunks = -(-n // cfg.chunk)
     return (chunks * cfg.chunk + 2) * seconds / rate + 15.0 * len(cfg.scenario_names), rate
 
 
-def _require_a_valid_design(cfg, variations):
+def _require_a_valid_design(cfg, n):
     """Stop before anything is written if no generated design passes the rules (the first one's reasons shown)."""
     from ..design import check_rules
-    from .config import ConfigError
+    from .config import ConfigError, variations
     from .runner import build_design
     first = None
-    for v in variations:
-        msgs = check_rules([build_design(cfg, v)])[0]
-        if not msgs:
-            return
-        first = first or msgs
-    raise ConfigError(f"no valid design: every one of the {len(variations)} designs breaks a rule, e.g. "
-                      f"{'; '.join(first)}")
+    for lo in range(0, n, cfg.chunk):               # generated chunk by chunk, as the tasks do
+        for v in variations(cfg, lo, lo + cfg.chunk):
+            msgs = check_rules([build_design(cfg, v)])[0]
+            if not msgs:
+                return
+            first = first or msgs
+    raise ConfigError(f"no valid design: every one of the {n} designs breaks a rule, e.g. {'; '.join(first)}")
+
+
+BYTES = ((1, "B"), (1e3, "kB"), (1e6, "MB"), (1e9, "GB"), (1e12, "TB"))
+SECONDS = ((1, "s"), (60, "min"), (3600, "h"), (86400, "days"), (3.156e7, "years"))
+
+
+def _size(x: float, units) -> str:
+    scale, unit = next((u for u in units if x < 999.5 * u[0]), units[-1])
+    return f"{x / scale:.3g} {unit}"
+
+
+def _check_size(cfg, n, limit):
+    """Refuse a sweep over ``limit`` designs before anything is generated, with its memory and time estimate."""
+    from .config import ConfigError
+    if n <= limit:
+        return
+    seconds, rate = _estimate(cfg, n)
+    lhs = cfg.samples * len(cfg.ranges) * 24 if cfg.ranges and cfg.method == "lhs" else 0    # u, its draws, perms
+    factors = " x ".join([f"samples {cfg.samples}"] * bool(cfg.ranges)
+                         + [f"{len(v)} {k}" for k, v in {**cfg.grid, **cfg.choices}.items()])
+    raise ConfigError(
+        f"variations: {n} designs ({factors}) is over the limit of {limit} designs: about "
+        f"{_size(n * DESIGN_BYTES, BYTES)} of memory here for the results ({DESIGN_BYTES // 1000} kB per design)"
+        + (f" and {_size(lhs, BYTES)} in every process for the Latin hypercube (method 'random' draws each chunk's "
+           f"samples alone)" if lhs else "")
+        + f", and {_size(seconds, SECONDS)} at {rate:.0f} design-s/s. To run it anyway (e.g. on a cluster, "
+        f"--scheduler: each chunk's designs are generated where it runs, never held whole), pass --max-designs {n}")
 
 
 def run(argv) -> int:
@@ -81,8 +110,13 @@ def run(argv) -> int:
     ap.add_argument("--scheduler", help="run the chunks on Dask.distributed (the dask extra): tcp://HOST:PORT of a "
                     "running scheduler, or local:N to start a LocalCluster of N one-thread workers here; default: "
                     "this process")
+    ap.add_argument("--max-designs", type=int, default=MAX_DESIGNS, metavar="N", help="refuse a sweep of more "
+                    f"designs, with its memory and time estimate (default {MAX_DESIGNS})")
     args = ap.parse_args(argv)
-    from .config import ConfigError, generate, load_config
+    if args.max_designs < 1:
+        return _fail(f"--max-designs {args.max_designs}: expected a positive integer")
+    from ..fileio import check_output, check_writable, output_entries
+    from .config import ConfigError, load_config
     from .executors import ExecutorError, LocalExecutor, connect, parse_scheduler
     if args.scheduler is not None:
         try:
@@ -91,11 +125,11 @@ def run(argv) -> int:
             return _fail(str(e))
     try:
         cfg = load_config(args.config)
-        variations = generate(cfg)
-        n = len(variations)
+        n = cfg.count()
+        _check_size(cfg, n, args.max_designs)          # before any design is generated
         import jax
         with jax.enable_x64(cfg.dtype == "float64"):    # as the tasks build designs: the paper design is cached
-            _require_a_valid_design(cfg, variations)    # per process, in the precision of its first use
+            _require_a_valid_design(cfg, n)             # per process, in the precision of its first use
     except ConfigError as e:
         return _fail(str(e))
     out = args.out or os.path.join("reports", "sweeps", cfg.name)
@@ -105,19 +139,16 @@ def run(argv) -> int:
               f"scenarios ({', '.join(cfg.scenario_names)}); {-(-n // cfg.chunk)} chunks of {cfg.chunk}; "
               f"estimated {est / 60:.1f} min at {rate:.0f} design-s/s; output {out}")
         return 0
-    if os.path.isdir(out) and os.listdir(out) and not (args.resume or args.force):
+    check_output(out, "delete" if args.force else "write into")     # never a folder hydrojax did not write
+    if output_entries(out) and not (args.resume or args.force):
         return _fail(f"output folder {out!r} exists and is not empty: pass --resume to continue it or --force to "
                      f"replace it")
-    if args.resume and os.path.isdir(out):
-        import json
-        prev = os.path.join(out, "sweep_config.json")
-        if os.path.exists(prev):
-            from .runner import config_json
-            with open(prev) as f:
-                old = json.load(f)
-            if old != json.loads(json.dumps(config_json(cfg), default=str)):
-                return _fail(f"--resume: {args.config!r} differs from the config the sweep in {out!r} was started "
-                             f"with; use --force to start over")
+    config_hash = _config_hash(cfg)
+    if args.resume and os.path.isdir(out) and os.listdir(out):
+        msg = _resume_conflict(args.config, cfg, out, config_hash)
+        if msg:
+            return _fail(msg)
+    check_writable(out)
     executor = LocalExecutor()
     if args.scheduler is not None:      # connect before anything is deleted or written
         try:
@@ -125,15 +156,52 @@ def run(argv) -> int:
         except ExecutorError as e:
             return _fail(str(e))
     try:
-        return _run(args, cfg, n, out, executor)
+        return _run(args, cfg, n, out, executor, config_hash)
     finally:
         executor.close()
 
 
-def _run(args, cfg, n, out, executor) -> int:
+def _resume_conflict(path, cfg, out, config_hash) -> str | None:
+    """Why the sweep in ``out`` cannot be continued with this config and this hydrojax (None if it can): its marker
+    and run.json must name this version and config hash, and its sweep_config.json this resolved config."""
+    import json
+
+    import hydrojax
+    from ..fileio import MARKER, read_json, read_marker
+    from .runner import config_json
+    facts = []
+    marker = read_marker(out)
+    if marker is not None:
+        facts.append((MARKER, marker.get("hydrojax"), marker.get("config_hash")))
+    run = read_json(os.path.join(out, "run.json"))
+    if isinstance(run, dict):
+        facts.append(("run.json", (run.get("package_versions") or {}).get("hydrojax"), run.get("config_hash")))
+    if not facts:
+        return (f"--resume: {out!r} has no {MARKER} marker nor run.json: it was started by an older hydrojax, whose "
+                f"rows are not to be mixed with this one's; use --force to start over")
+    for name, version, h in facts:
+        if version != hydrojax.__version__:
+            return (f"--resume: the sweep in {out!r} was written by hydrojax {version} ({name}), this is "
+                    f"{hydrojax.__version__}: its rows are not to be mixed with this version's; use --force to start "
+                    f"over or choose another --out")
+        if h != config_hash:
+            return (f"--resume: {path!r} differs from the config the sweep in {out!r} was started with ({name}: "
+                    f"config_hash {str(h)[:12]}..., now {config_hash[:12]}...); use --force to start over")
+    prev = os.path.join(out, "sweep_config.json")
+    if os.path.exists(prev):
+        if read_json(prev) != json.loads(json.dumps(config_json(cfg), default=str)):
+            return (f"--resume: {path!r} differs from the config the sweep in {out!r} was started with; use --force "
+                    f"to start over")
+    return None
+
+
+def _run(args, cfg, n, out, executor, config_hash) -> int:
+    from ..fileio import os_error, remove_output, write_marker
     from .executors import ExecutorError, compilation_cache
-    if args.force and os.path.isdir(out):
-        shutil.rmtree(out)
+    if args.force:
+        remove_output(out)
+    os.makedirs(out, exist_ok=True)
+    write_marker(out, "hydrojax.sweep", config_hash=config_hash)      # first: --force may delete it, --resume checks it
     cache = compilation_cache(args.cache)
 
     import json
@@ -158,8 +226,9 @@ def _run(args, cfg, n, out, executor) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished chunks are kept in {out}; continue with --resume", file=sys.stderr)
         return 130
-    except ExecutorError as e:
-        print(f"\nhydrojax.sweep: error: {e}\nfinished chunks are kept in {out}; continue with --resume",
+    except (ExecutorError, OSError, MemoryError) as e:
+        msg = os_error(e) if isinstance(e, OSError) else "out of memory" if isinstance(e, MemoryError) else e
+        print(f"\nhydrojax.sweep: error: {msg}\nfinished chunks are kept in {out}; continue with --resume",
               file=sys.stderr)
         return 1
     elapsed = time.perf_counter() - t0
@@ -188,7 +257,7 @@ def _run(args, cfg, n, out, executor) -> int:
                else dict(device_count=sum(ex["worker_devices"]), devices=f"{ex['workers']} workers with "
                          f"{'/'.join(map(str, sorted(set(ex['worker_devices']))))} {'/'.join(ex['worker_platform'])} "
                          f"device(s) each"))
-    run_info = dict(config=cfg.raw, config_hash=_config_hash(cfg), package_versions=versions, dt_s=cfg.dt,
+    run_info = dict(config=cfg.raw, config_hash=config_hash, package_versions=versions, dt_s=cfg.dt,
                     dtype=cfg.dtype, **devices, **ex, elapsed_s=round(elapsed, 2), designs=n,
                     simulated_this_run=info["simulated"],
                     chunks=info["chunks"], chunk=cfg.chunk, compilation_cache=cache,
@@ -211,23 +280,33 @@ def show(argv) -> int:
     path = os.path.join(args.sweep_dir, "sweep_config.json")
     if not os.path.exists(path):
         return _fail(f"{args.sweep_dir!r} is not a sweep folder (no sweep_config.json)")
+    from ..cycles import CycleError
+    from ..fileio import check_output, check_writable
     from .runner import config_from_json
-    with open(path) as f:
-        cfg = config_from_json(json.load(f))
+    try:
+        with open(path, encoding="utf-8") as f:
+            cfg = config_from_json(json.load(f))
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        return _fail(f"{path!r} is not a sweep config this hydrojax can read ({type(e).__name__}: {e})")
+    out = args.out or os.path.join(args.sweep_dir, f"show_{args.design}")
+    check_output(out)
+    check_writable(out)
     from .show import show_design
     try:
-        files = show_design(cfg, args.design, args.out or os.path.join(args.sweep_dir, f"show_{args.design}"))
+        files = show_design(cfg, args.design, out)
     except KeyError as e:
         return _fail(str(e.args[0]))
+    except CycleError as e:
+        return _fail(f"{path!r}: {e}")
     print("wrote " + ", ".join(files))
     return 0
 
 
 def main(argv=None) -> int:
+    from ..fileio import run_cli
+    use_host_devices()            # split each chunk over the CPU cores (before JAX starts)
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "show":
-        return show(argv[1:])
-    return run(argv)
+    return run_cli("hydrojax.sweep", lambda a: show(a[1:]) if a and a[0] == "show" else run(a), argv)
 
 
 if __name__ == "__main__":

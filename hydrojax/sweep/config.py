@@ -4,7 +4,8 @@ Schema (README "Sweep configs" has an example)::
 
     name = "paper"                     # required; output folder reports/sweeps/<name>/ unless --out
     include = ["gains.toml"]           # optional TOML files whose [base] tables merge into base (paths relative to
-                                       # this file; later files and this file's own [base] win)
+                                       # this file; later files and this file's own [base] win; an included file's
+                                       # own includes merge under its [base]; a file reached twice is an error)
     [base]                             # overrides of the paper design by dotted path, SI units as docs/parameters.md
     "accumulator.p_max" = 40e6
     layout = "4WD"                     # categorical base choices: layout (4WD | FWD | FWD-110), loss_set
@@ -43,17 +44,18 @@ Schema (README "Sweep configs" has an example)::
 """
 from __future__ import annotations
 
-import itertools
-import math
+import functools
 import os
-import tomllib
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "CATEGORICAL", "METRIC_SCENARIOS"]
+from ..configs import CATEGORICAL, ConfigError, config_files, read_header  # the grammar every config shares
+from ..configs import fail as _fail, number as _number, table as _table
 
-CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer")}
+__all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations", "config_files", "CATEGORICAL",
+           "METRIC_SCENARIOS"]
+
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
             "tune"}
 VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
@@ -62,10 +64,6 @@ RUN_KEYS = {"chunk", "dt", "dtype", "color_by"}
 DATA_KEYS = {"engine_map", "engine_wot"}
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
-
-
-class ConfigError(ValueError):
-    """A config that cannot run; the message names the key, the value and what was expected."""
 
 
 @dataclass
@@ -111,62 +109,6 @@ class SweepConfig:
 def _cycle_name(c: str) -> str:
     from ..cycles import SHIPPED_CYCLES
     return c.lower() if c.lower() in SHIPPED_CYCLES else os.path.splitext(os.path.basename(c))[0]
-
-
-def _fail(msg):
-    raise ConfigError(msg)
-
-
-def _read_toml(path: str, what: str) -> dict:
-    if not os.path.isfile(path):
-        _fail(f"{what}: no such file {path!r}")
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        _fail(f"{what} {path!r} is not valid TOML: {e}")
-
-
-def _table(cfg, key, allowed=None, where=""):
-    value = cfg.get(key, {})
-    if not isinstance(value, dict):
-        _fail(f"{where}{key}: expected a table, got {type(value).__name__}")
-    if allowed is not None:
-        for k in value:
-            if k not in allowed:
-                _fail(f"{where}{key}.{k}: unknown key (expected one of {', '.join(sorted(allowed))})")
-    return value
-
-
-def _number(value, key):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(f"{key} = {value!r}: expected a number")
-    if not math.isfinite(float(value)):
-        _fail(f"{key} = {value!r}: expected a finite number")
-    return float(value)
-
-
-def read_header(path: str, top_keys) -> tuple[dict, str, str, dict]:
-    """What every hydrojax TOML config shares (sweeps and hydrojax.tune): the file, no unknown top-level key, the
-    name, and ``[base]`` merged over the ``include`` files' ``[base]`` tables (values not yet checked).
-    Returns ``(cfg, folder of the file, name, base)``."""
-    cfg = _read_toml(path, "config")
-    here = os.path.dirname(os.path.abspath(path))
-    for k in cfg:
-        if k not in top_keys:
-            _fail(f"{k}: unknown top-level key (expected one of {', '.join(sorted(top_keys))})")
-    name = cfg.get("name")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
-        _fail(f"name = {name!r}: expected a non-empty string without slashes")
-    base = {}
-    includes = cfg.get("include", [])
-    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
-        _fail(f"include = {includes!r}: expected a list of TOML file paths")
-    for inc in includes:
-        inc_path = inc if os.path.isabs(inc) else os.path.join(here, inc)
-        base.update(_table(_read_toml(inc_path, f"include {inc!r}"), "base", where=f"include {inc!r}: "))
-    base.update(_table(cfg, "base"))
-    return cfg, here, name, base
 
 
 def load_config(path: str) -> SweepConfig:
@@ -245,6 +187,8 @@ def load_config(path: str) -> SweepConfig:
             load_cycle(c2)
         except CycleError as e:
             _fail(f"scenarios.cycles: {e}")
+        except OSError as e:
+            _fail(f"scenarios.cycles: drive cycle {c!r}: cannot read it ({e.strerror or e})")
         resolved.append(c2)
     acceleration = scen.get("acceleration", True)
     if not isinstance(acceleration, bool):
@@ -372,24 +316,50 @@ def _lhs(n, k, rng):
     return u
 
 
-def generate(cfg: SweepConfig) -> list[dict]:
-    """The list of variation dicts, one per design (dotted path or choice -> value), deterministic for a seed and
-    independent of the order the keys are written in (sorted: a config read back from JSON gives the same designs)."""
+@functools.lru_cache(maxsize=2)
+def _lhs_unit(n, k, seed):
+    """The whole Latin hypercube of a sweep, once per process: its strata are shuffled over all ``n`` samples, so
+    ``lhs`` holds n x k floats (8 bytes per sample and range), never the designs."""
+    u = _lhs(n, k, np.random.default_rng(seed))
+    u.flags.writeable = False
+    return u
+
+
+def _unit_rows(cfg, k, lo, hi):
+    """Rows lo..hi of the continuous samples in [0, 1)^k."""
+    if cfg.method == "lhs":
+        return _lhs_unit(cfg.samples, k, cfg.seed)[lo:hi]
     rng = np.random.default_rng(cfg.seed)
-    cont = []
-    if cfg.ranges:
-        keys = sorted(cfg.ranges)
-        u = _lhs(cfg.samples, len(keys), rng) if cfg.method == "lhs" else rng.random((cfg.samples, len(keys)))
-        for row in u:
-            cont.append({k: cfg.ranges[k][0] + float(x) * (cfg.ranges[k][1] - cfg.ranges[k][0])
-                         for k, x in zip(keys, row)})
-    else:
-        cont = [{}]
-    discrete_keys = sorted(cfg.grid) + sorted(cfg.choices)
-    discrete_vals = [cfg.grid[k] for k in sorted(cfg.grid)] + [cfg.choices[k] for k in sorted(cfg.choices)]
-    out = []
-    for combo in itertools.product(*discrete_vals) if discrete_keys else [()]:
-        d = dict(zip(discrete_keys, combo))
-        for c in cont:
-            out.append({**c, **d})
+    rng.bit_generator.advance(lo * k)          # as if rows 0..lo had been drawn: random streams chunk by chunk
+    return rng.random((hi - lo, k))
+
+
+def variations(cfg: SweepConfig, lo: int = 0, hi: int | None = None) -> list[dict]:
+    """Designs ``lo`` .. ``hi`` of the sweep (variation dicts: dotted path or choice -> value), built without the
+    others, so that a chunk's designs are generated where the chunk runs. Deterministic for a seed and independent
+    of the order the keys are written in (sorted: a config read back from JSON gives the same designs). Order: the
+    discrete combinations (grid, then choices, the last key fastest), each with every continuous sample."""
+    n = cfg.count()
+    hi = n if hi is None else min(hi, n)
+    keys = sorted(cfg.ranges)
+    n_cont = cfg.samples if keys else 1
+    discrete = [(k, cfg.grid[k]) for k in sorted(cfg.grid)] + [(k, cfg.choices[k]) for k in sorted(cfg.choices)]
+    out, i = [], lo
+    while i < hi:
+        combo, r0 = divmod(i, n_cont)
+        r1 = min(n_cont, r0 + hi - i)
+        digits = np.unravel_index(combo, [len(v) for _, v in discrete]) if discrete else ()   # itertools.product's
+        d = {k: values[int(j)] for (k, values), j in zip(discrete, digits)}                  # order
+        if keys:
+            cont = [{k: cfg.ranges[k][0] + float(x) * (cfg.ranges[k][1] - cfg.ranges[k][0]) for k, x in zip(keys, row)}
+                    for row in _unit_rows(cfg, len(keys), r0, r1)]
+        else:
+            cont = [{}]
+        out += [{**c, **d} for c in cont]
+        i += r1 - r0
     return out
+
+
+def generate(cfg: SweepConfig) -> list[dict]:
+    """Every design's variation dict (:func:`variations` of the whole sweep)."""
+    return variations(cfg)

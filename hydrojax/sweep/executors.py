@@ -14,6 +14,7 @@ import os
 import time
 import uuid
 
+from ..devices import DEVICE_FLAG
 from .runner import REFERENCES, _local, task_rows
 
 __all__ = ["ExecutorError", "LocalExecutor", "DaskExecutor", "connect", "parse_scheduler", "worker_env", "run_task",
@@ -21,7 +22,6 @@ __all__ = ["ExecutorError", "LocalExecutor", "DaskExecutor", "connect", "parse_s
 
 CONNECT_TIMEOUT_S = 5.0
 RETRIES = 3
-DEVICE_FLAG = "xla_force_host_platform_device_count"
 INSTALL = "pip install -e \".[dask]\" (or pip install \"dask[distributed]\")"
 
 
@@ -42,8 +42,8 @@ def compilation_cache(path=None) -> str:
 
 def worker_env(devices: int, environ=None) -> dict:
     """Environment for a worker process with ``devices`` XLA host devices: this process's XLA_FLAGS without the
-    device count (importing hydrojax here already set it for this process, and workers inherit it) and
-    HYDROJAX_HOST_DEVICES, which hydrojax turns back into the flag when the worker imports it."""
+    device count (this process's CLI set it, and workers would inherit it) and HYDROJAX_HOST_DEVICES, which
+    ``runner.task_rows`` turns back into the flag (``use_host_devices``) when the worker's first task starts."""
     environ = os.environ if environ is None else environ
     flags = " ".join(f for f in environ.get("XLA_FLAGS", "").split() if DEVICE_FLAG not in f)
     return {"HYDROJAX_HOST_DEVICES": str(int(devices)), "XLA_FLAGS": flags}

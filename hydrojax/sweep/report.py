@@ -16,7 +16,7 @@ from collections import Counter
 
 import numpy as np
 
-from ..fileio import write_atomic as _write_atomic
+from ..fileio import save_figure, write_atomic as _write_atomic
 import pandas as pd
 
 from .pareto import distance_to_front, dominated_by, non_dominated, rank_of
@@ -252,7 +252,7 @@ def _pareto_figure(out_dir, sw: _Sweep) -> str:
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     path = os.path.join(out_dir, "pareto.png")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return os.path.basename(path)
 
@@ -310,7 +310,7 @@ def _effects_figure(out_dir, sw: _Sweep) -> str:
     fig.suptitle(f"{sw.name}: objectives against each varied input (ok designs; front circled)", fontsize=10)
     fig.tight_layout()
     path = os.path.join(out_dir, "effects.png")
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return os.path.basename(path)
 

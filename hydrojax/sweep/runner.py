@@ -17,8 +17,9 @@ import time
 import numpy as np
 import pandas as pd
 
+from ..devices import use_host_devices
 from ..fileio import write_atomic as _write_atomic
-from .config import CATEGORICAL, SweepConfig, generate
+from .config import CATEGORICAL, SweepConfig, variations
 
 __all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "REFERENCES", "reference_rows", "task_rows",
            "spec_text", "pending"]
@@ -139,10 +140,11 @@ def reference_rows(cfg: SweepConfig):
 
 @functools.lru_cache(maxsize=4)
 def _context(spec: str):
-    """(config, variations, scenarios) of a config spec, built once per process and config: a worker running many
-    chunks of one sweep parses and loads its cycles once (the compiled programs are cached by ``simulate``)."""
+    """(config, scenarios) of a config spec, built once per process and config: a worker running many chunks of one
+    sweep parses and loads its cycles once (the compiled programs are cached by ``simulate``); each chunk generates
+    only its own designs (``variations``)."""
     cfg = config_from_json(json.loads(spec))
-    return cfg, generate(cfg), _scenarios(cfg)
+    return cfg, _scenarios(cfg)
 
 
 def spec_text(cfg: SweepConfig) -> str:
@@ -162,19 +164,20 @@ def task_rows(spec: str, task, designs_override=None) -> list[dict]:
     JAX's x64 mode is set from the config's dtype for the task: float64 needs it (without it JAX silently truncates
     to float32), and a float32 run gives the same numbers whatever the calling process chose."""
     import jax
+    use_host_devices()      # in a Dask worker: the count its HYDROJAX_HOST_DEVICES asks for, if JAX has not started
     with jax.enable_x64(json.loads(spec)["dtype"] == "float64"):
         return _task_rows(spec, task, designs_override)
 
 
 def _task_rows(spec, task, designs_override):
     from ..design import check_rules
-    cfg, variations, scenarios = _context(spec)
+    cfg, scenarios = _context(spec)
     if task == REFERENCES:
         return reference_rows(cfg)
-    k, n = int(task), len(variations)
+    k, n = int(task), cfg.count()
     lo, hi = k * cfg.chunk, min((k + 1) * cfg.chunk, n)
     ids = [f"d{i:05d}" for i in range(lo, hi)]
-    var = variations[lo:hi]
+    var = variations(cfg, lo, hi)
     designs = [build_design(cfg, v) for v in var]
     if designs_override is not None:
         designs = [designs_override(lo + j, d) for j, d in enumerate(designs)]
@@ -223,7 +226,7 @@ def task_path(out_dir: str, task) -> str:
 
 def pending(cfg: SweepConfig, out_dir: str) -> list:
     """The tasks whose file is missing (resume = skip the rest), references first."""
-    tasks = [REFERENCES] + list(range(n_chunks(cfg, len(generate(cfg)))))
+    tasks = [REFERENCES] + list(range(n_chunks(cfg, cfg.count())))
     return [t for t in tasks if not os.path.exists(task_path(out_dir, t))]
 
 
@@ -252,7 +255,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_overr
     ``designs_override`` (tests): a function ``(index, design) -> design`` applied after building, e.g. to force a
     design to diverge.
     """
-    n = len(generate(cfg))
+    n = cfg.count()
     os.makedirs(os.path.join(out_dir, CHUNK_DIR), exist_ok=True)
     t0 = time.perf_counter()
     spec = spec_text(cfg)

@@ -5,7 +5,8 @@ import os
 
 import numpy as np
 
-from .config import generate
+from ..fileio import save_figure, write_marker
+from .config import variations
 from .runner import _scenarios, build_design
 
 __all__ = ["show_design"]
@@ -18,11 +19,11 @@ def _design(cfg, design_id):
         return hj.paper_design()
     if design_id == "conventional":
         return conventional_design()
-    variations = generate(cfg)
-    if not (design_id.startswith("d") and design_id[1:].isdigit() and int(design_id[1:]) < len(variations)):
-        raise KeyError(f"design {design_id!r} is not in this sweep (d00000 ... d{len(variations) - 1:05d}, paper, "
-                       f"conventional)")
-    return build_design(cfg, variations[int(design_id[1:])])
+    n = cfg.count()
+    if not (design_id.startswith("d") and design_id[1:].isdigit() and int(design_id[1:]) < n):
+        raise KeyError(f"design {design_id!r} is not in this sweep (d00000 ... d{n - 1:05d}, paper, conventional)")
+    i = int(design_id[1:])
+    return build_design(cfg, variations(cfg, i, i + 1)[0])
 
 
 def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
@@ -33,6 +34,7 @@ def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
     import hydrojax as hj
     design = _design(cfg, design_id)
     os.makedirs(out_dir, exist_ok=True)
+    write_marker(out_dir, "hydrojax.sweep show")
     files = []
     for name, sc in _scenarios(cfg):
         m, h = hj.simulate(sc, design, dt=cfg.dt, log_every=0.1)
@@ -57,7 +59,7 @@ def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
         a.set_ylabel("torque (N m)"); a.set_xlabel("time (s)"); a.legend(); a.set_title("wheel torques")
         fig.tight_layout()
         path = os.path.join(out_dir, f"{name}.png")
-        fig.savefig(path, dpi=100)
+        save_figure(fig, path, dpi=100)
         plt.close(fig)
         files.append(path)
     return files

@@ -6,13 +6,18 @@ Writes ``reports/tune/<name>/`` (or ``--out``): ``gains.toml`` (include it from 
 (every tuning and held-out run before/after), ``loss_curve.csv/.png``, ``responses.png``, ``report.md`` and
 ``run.json`` (timings, simulation counts, costs, memory). One progress line per iteration on stderr.
 
-Exit codes: 0 done, 2 bad config or arguments (nothing written), 130 interrupted.
+The report is written into a folder beside the output folder and swapped in when complete, so a failure keeps the
+old one; ``--force`` replaces only a folder hydrojax wrote (its ``.hydrojax-output`` marker) or an empty one.
+
+Exit codes: 0 done, 1 a file that could not be read or written (the message names it; what existed is kept), 2 bad
+config or arguments, or an output folder that is not hydrojax's (nothing written), 130 interrupted.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+from ..devices import use_host_devices
 
 
 def _fail(msg: str) -> int:
@@ -21,7 +26,12 @@ def _fail(msg: str) -> int:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    from ..fileio import run_cli
+    use_host_devices()            # split each batch over the CPU cores (before JAX starts)
+    return run_cli("hydrojax.tune", _main, sys.argv[1:] if argv is None else argv)
+
+
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.tune", description="Tune controller gains by gradient "
                                  "descent (optax) through batches of simulated sine-with-dwell maneuvers.")
     ap.add_argument("config", help="tuning config (TOML); see docs/tune.md and sweeps/tune_vsc.toml")
@@ -42,8 +52,11 @@ def main(argv=None) -> int:
     except ConfigError as e:
         return _fail(str(e))
     out = args.out or os.path.join("reports", "tune", cfg.name)
-    if os.path.isdir(out) and os.listdir(out) and not args.force:
+    from ..fileio import check_output, check_writable, output_entries
+    check_output(out, "replace")        # before any tuning: never a folder hydrojax did not write
+    if output_entries(out) and not args.force:
         return _fail(f"output folder {out!r} exists and is not empty: pass --force to replace it")
+    check_writable(os.path.dirname(os.path.abspath(out)))      # the report is staged beside it
     if args.cache:
         import jax
         os.makedirs(args.cache, exist_ok=True)

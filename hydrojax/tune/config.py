@@ -41,7 +41,8 @@ import os
 
 import numpy as np
 
-from ..sweep.config import CATEGORICAL, ConfigError, _table, read_header  # one grammar for every config
+from ..configs import CATEGORICAL, ConfigError, read_header  # one grammar for every config
+from ..configs import table as _table
 from .loss import TERMS, GainBox, LossSpec, Maneuvers, RunSpec, maneuver_grid
 from .optimize import OptimSpec
 

@@ -5,8 +5,8 @@ only (handwheel amplitude and direction, entry speed, the design's road friction
 gradient step sees all of it. The FMVSS 126 pass/fail has no useful gradient (first-peak latch, thresholds), so the
 loss uses smooth surrogates of it: a log-sum-exp peak of the reversed-direction yaw rate and softplus margins on the
 yaw-rate ratios and on the lateral displacement. The running integrals come from the in-graph monitor
-(``_ManeuverMonitor``: err2, beta2, mz2, speed_loss, and the linearly interpolated r_1s, r_175s, y_bos, y_107 samples,
-all differentiable).
+(:class:`hydrojax.fmvss126.ManeuverMonitor`, ``Trajectory.maneuver``: err2, beta2, mz2, speed_loss, and the linearly
+interpolated r_1s, r_175s, y_bos, y_107 samples, all differentiable); the limits are :mod:`hydrojax.fmvss126`'s.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import fmvss126 as fm
 from ..scenarios import sine_with_dwell
-from ..simulate import trajectory
+from ..simulate import Trajectory, trajectory
 from ..units import DEG, KMH
 
 __all__ = ["GainBox", "Maneuvers", "LossSpec", "RunSpec", "TERMS", "maneuver_grid", "maneuver_terms", "loss_one",
@@ -32,11 +32,14 @@ TERMS = {
     "side_slip": ("integral of side-slip^2", "rad^2 s"),
     "yaw_moment": ("integral of Mz_cmd^2", "(kN m)^2 s"),
     "speed_loss": ("integral of max(v0 - v, 0)", "m"),
-    "ratio_1s": ("tau softplus((yaw ratio at COS+1 s - 0.35 + margin)/tau), LSE peak", "-"),
-    "ratio_175s": ("tau softplus((yaw ratio at COS+1.75 s - 0.20 + margin)/tau), LSE peak", "-"),
+    "ratio_1s": (f"tau softplus((yaw ratio at COS+{fm.T_RATIO_1S:g} s - {fm.YAW_RATIO_1S_MAX:.2f} + margin)/tau), "
+                 f"LSE peak", "-"),
+    "ratio_175s": (f"tau softplus((yaw ratio at COS+{fm.T_RATIO_175S:g} s - {fm.YAW_RATIO_175S_MAX:.2f} + margin)/tau), "
+                   f"LSE peak", "-"),
     "yaw_after_cos": ("integral of r^2 from COS to the end (logged samples): the yaw motion left after the steer", "rad^2/s"),
     "side_slip_peak": ("log-sum-exp peak of |side-slip| over the logged samples", "rad"),
-    "displacement": ("tau_y softplus((need + margin_y - displacement at BOS+1.07 s)/tau_y), from 5A up", "m"),
+    "displacement": (f"tau_y softplus((need + margin_y - displacement at BOS+{fm.DISPLACEMENT_DELAY_S} s)/tau_y), "
+                     f"from {fm.DISPLACEMENT_FROM_A:.0f}A up", "m"),
 }
 
 
@@ -156,14 +159,14 @@ def _softplus_margin(x, tau):
     return tau * jax.nn.softplus(x / tau)
 
 
-def maneuver_terms(out, logs, run: RunSpec, spec: LossSpec, reference_rad):
+def maneuver_terms(out: Trajectory, logs, run: RunSpec, spec: LossSpec, reference_rad):
     """The loss terms of one maneuver (a dict of scalars, :data:`TERMS`) plus the smooth criteria it uses."""
-    m = out["mon"].maneuver
-    direction = jnp.where(out["steer_amp"] >= 0.0, 1.0, -1.0)
+    m = out.maneuver
+    direction = jnp.where(out.steer_amp >= 0.0, 1.0, -1.0)
     n = logs.yaw_rate.shape[0]
     t = (np.arange(n) + 1) * run.log_every                         # block-end times of the logs (static)
     t_rev = run.lead_s + fm.T_REVERSAL
-    t_1 = run.lead_s + fm.T_COS + 1.0
+    t_1 = run.lead_s + fm.T_COS + fm.T_RATIO_1S
     window = jnp.asarray((t >= t_rev - 1e-9) & (t <= t_1 + 1e-9))
     s = -direction * logs.yaw_rate                                 # > 0 in the reversed direction
     tp = spec.tau_peak
@@ -172,17 +175,18 @@ def maneuver_terms(out, logs, run: RunSpec, spec: LossSpec, reference_rad):
     ratio_1s = -direction * m.r_1s / peak                          # signed, as fmvss126.yaw_ratios
     ratio_175s = -direction * m.r_175s / peak
     disp = direction * (m.y_107 - m.y_bos)
-    need = jnp.where(out["gvwr"] <= 3500.0, 1.83, 1.52)
-    amp = jnp.abs(out["steer_amp"])
-    disp_rule = jnp.where(jnp.isfinite(reference_rad) & (amp >= 5.0 * reference_rad - 1e-6), 1.0, 0.0)
+    need = fm.displacement_needed(out.gvwr, jnp)
+    amp = jnp.abs(out.steer_amp)
+    disp_rule = jnp.where(jnp.isfinite(reference_rad) & (amp >= fm.DISPLACEMENT_FROM_A * reference_rad - 1e-6), 1.0,
+                          0.0)
     after = jnp.asarray(t > run.lead_s + fm.T_COS)
     yaw_after = jnp.sum(jnp.where(after, logs.yaw_rate ** 2, 0.0)) * run.log_every
     beta = logs.side_slip
     beta_peak = spec.tau_beta * jax.nn.logsumexp(jnp.sqrt(beta * beta + 1e-8) / spec.tau_beta)
     terms = dict(
         yaw_after_cos=yaw_after, side_slip_peak=beta_peak, yaw_error=m.err2, side_slip=m.beta2, yaw_moment=m.mz2 * 1e-6, speed_loss=m.speed_loss,
-        ratio_1s=_softplus_margin(ratio_1s - 0.35 + spec.margin_ratio, spec.tau_ratio),
-        ratio_175s=_softplus_margin(ratio_175s - 0.20 + spec.margin_ratio, spec.tau_ratio),
+        ratio_1s=_softplus_margin(ratio_1s - fm.YAW_RATIO_1S_MAX + spec.margin_ratio, spec.tau_ratio),
+        ratio_175s=_softplus_margin(ratio_175s - fm.YAW_RATIO_175S_MAX + spec.margin_ratio, spec.tau_ratio),
         displacement=disp_rule * _softplus_margin(need + spec.margin_disp - disp, spec.tau_disp))
     soft = dict(peak=peak, ratio_1s=ratio_1s, ratio_175s=ratio_175s, displacement=disp)
     return terms, soft
@@ -194,8 +198,8 @@ LOGGED = ("yaw_rate", "yaw_ref", "side_slip", "mz_cmd", "y", "speed")
 def loss_one(gains, design, reference_rad, leaves, *, box: GainBox, run: RunSpec, spec: LossSpec):
     """Loss of one maneuver (``leaves`` = signed steer amplitude rad, mu_road, v0 m/s) of one resolved design at
     ``gains`` (P,); ``reference_rad`` is the design's A (the 5A displacement rule). Returns ``(loss, aux)``: aux
-    holds the terms, the smooth criteria, the in-graph FMVSS monitor (exact criteria, as simulate reports them) and
-    the logged responses."""
+    holds the terms, the smooth criteria, the run's :class:`hydrojax.simulate.Trajectory` (its in-graph FMVSS
+    monitor gives the exact criteria, as simulate reports them) and the logged responses."""
     steer, mu, v0 = leaves
     dtype = jnp.dtype(run.dtype)
     updates = {p: gains[i] for i, p in enumerate(box.paths)}
@@ -208,8 +212,7 @@ def loss_one(gains, design, reference_rad, leaves, *, box: GainBox, run: RunSpec
     loss = sum(w.get(k, 0.0) * v for k, v in terms.items())
     if spec.cap > 0.0:
         loss = spec.cap * jnp.tanh(loss / spec.cap)
-    raw = {k: out[k] for k in ("steer_amp", "ref_amp", "v0", "gvwr", "finite")}
-    aux = dict(terms=terms, soft=soft, mon=out["mon"], out=raw, logs={k: getattr(logs, k) for k in LOGGED})
+    aux = dict(terms=terms, soft=soft, result=out, logs={k: getattr(logs, k) for k in LOGGED})
     return loss, aux
 
 

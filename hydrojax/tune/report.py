@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import json
 
+import jax
 import numpy as np
 import pandas as pd
 
-from ..fileio import write_atomic
+from ..fileio import save_figure, write_atomic
+from ..simulate import maneuver_metrics
 
 __all__ = ["criteria_frame", "gains_toml", "write_loss_curve", "write_responses", "write_report_md", "dump_json"]
 
@@ -30,12 +32,12 @@ def _json_default(x):
 def criteria_frame(loss, aux, rows, design_ids, which: str, tuning: bool) -> pd.DataFrame:
     """One row per (design, run): the run's inputs, its loss and terms, and the exact FMVSS 126 criteria from the
     in-graph monitor (the same definitions and numbers as ``simulate``'s maneuver metrics)."""
-    from ..simulate import maneuver_metrics
     frames = []
     for i, d in enumerate(design_ids):
-        out = {k: np.asarray(v[i], np.float64) for k, v in aux["out"].items()}
-        mon = _tree_index(aux["mon"], i)
-        m = maneuver_metrics(out, mon)
+        result = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], aux["result"])
+        result = result.replace(**{k: np.asarray(getattr(result, k), np.float64)      # the monitors keep their dtype
+                                   for k in ("steer_amp", "ref_amp", "v0", "gvwr", "finite")})
+        m = maneuver_metrics(result)
         f = pd.DataFrame(rows)
         f.insert(0, "design", d)
         f["set"] = "tuning" if tuning else "holdout"
@@ -46,14 +48,9 @@ def criteria_frame(loss, aux, rows, design_ids, which: str, tuning: bool) -> pd.
         for k in ("yaw_ratio_1s", "yaw_ratio_175s", "lateral_disp_m", "yaw_stable", "pass", "peak_side_slip_deg",
                   "speed_loss_kmh", "mz_cmd_max_knm", "yaw_peak_rad_s"):
             f[k] = np.asarray(m[k])
-        f["finite"] = np.asarray(out["finite"]) > 0.5
+        f["finite"] = np.asarray(result.finite) > 0.5
         frames.append(f)
     return pd.concat(frames, ignore_index=True)
-
-
-def _tree_index(tree, i):
-    import jax
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], tree)
 
 
 def gains_toml(paths, gains, header_lines, per_design=None) -> str:
@@ -102,7 +99,7 @@ def write_loss_curve(path, result, search, cost_ratio, k_runs):
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -131,7 +128,7 @@ def write_responses(path, t, before, after, labels, t_cos):
         axes[j // cols][j % cols].axis("off")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from ..fileio import versions
+from ..fileio import OutputError, check_output, output_entries, stage_folder, swap_in, versions, write_atomic
 from .config import TuneConfig
 from .loss import Maneuvers, make_functions
 from .optimize import Tuner
@@ -134,8 +134,27 @@ def _evaluate(tuner, gains, designs, a_ref, man: Maneuvers, k, grads=False):
 
 
 def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=False) -> list[str]:
-    """The whole report command; returns the files written under ``out``."""
+    """The whole report command; returns the files written under ``out``. The report is written into a folder
+    beside ``out`` and swapped in when complete, so a failure (a full disk, an interrupt) keeps the old one; an
+    existing non-empty ``out`` needs ``force`` and must be hydrojax output (``fileio.check_output``)."""
     import shutil
+    check_output(out, "replace")
+    if output_entries(out) and not force:
+        raise OutputError(f"output folder {out!r} exists and is not empty: pass --force to replace it")
+    staged = []
+    try:
+        return _run_tuning(cfg, designs, gains0, out, log, staged)
+    except OSError as e:                 # e.g. a full disk while the staged report is written
+        if e.errno is None:
+            raise
+        raise OSError(e.errno, f"{e.strerror} ({out} is left as it was)", e.filename) from e
+    finally:
+        for stage in staged:
+            if os.path.isdir(stage):
+                shutil.rmtree(stage)
+
+
+def _run_tuning(cfg, designs, gains0, out, log, staged) -> list[str]:
     from ..design import stack_designs
     t_all = time.perf_counter()
     timings = {}
@@ -232,10 +251,9 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
                   file=log, flush=True)
     timings["total_s"] = round(time.perf_counter() - t_all, 1)
 
-    # ---- files
-    if force and os.path.isdir(out):
-        shutil.rmtree(out)
-    os.makedirs(out, exist_ok=True)
+    # ---- files: written into a folder beside ``out`` (removed by run_tuning if this fails) and swapped in whole
+    final, out = out, stage_folder(out, "hydrojax.tune")
+    staged.append(out)
     files = []
     header = [f"Tuned by `python -m hydrojax.tune {os.path.relpath(cfg.path)}` ({cfg.name}): "
               f"loss {res.loss[0, 0]:.5g} -> {np.nanmin(res.loss[:, 0]):.5g} on the tuning batch (design 0).",
@@ -244,10 +262,9 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
               + (f", K_us identified per design {[round(x, 7) for x in ident['k_us_rad_per_g']]} rad/g" if ident
                  else "") + "."]
     per_design = {k_: v for k_, v in cfg.designs.items()} if n_d > 1 else None
-    from ..fileio import write_atomic
     write_atomic(os.path.join(out, "gains.toml"), rp.gains_toml(cfg.box.paths, res.gains, header, per_design))
     files.append("gains.toml")
-    crit.to_csv(os.path.join(out, "criteria.csv"), index=False)
+    write_atomic(os.path.join(out, "criteria.csv"), crit.to_csv(index=False))
     files.append("criteria.csv")
     curve = pd.DataFrame({"iteration": np.repeat(np.arange(len(res.loss)), n_d),
                           "design": np.tile(np.arange(n_d), len(res.loss)), "loss": res.loss.ravel(),
@@ -255,14 +272,14 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
                           "nonfinite_runs": res.nonfinite.ravel(), "clipped_runs": res.clipped.ravel()})
     for j, p in enumerate(cfg.box.paths):
         curve[p] = res.gains_path[:, :, j].ravel()
-    curve.to_csv(os.path.join(out, "loss_curve.csv"), index=False)
+    write_atomic(os.path.join(out, "loss_curve.csv"), curve.to_csv(index=False))
     rp.write_loss_curve(os.path.join(out, "loss_curve.png"), res, search, ratio, k)
     files += ["loss_curve.csv", "loss_curve.png"]
     if search is not None:
-        pd.DataFrame({"sample": np.repeat(np.arange(cfg.rs_budget), n_d),
-                      "design": np.tile(np.arange(n_d), cfg.rs_budget), "loss": search.loss.ravel(),
-                      "best_so_far": search.best_so_far.ravel(), "call_s": np.repeat(search.call_s, n_d)}
-                     ).to_csv(os.path.join(out, "random_search.csv"), index=False)
+        write_atomic(os.path.join(out, "random_search.csv"), pd.DataFrame(
+            {"sample": np.repeat(np.arange(cfg.rs_budget), n_d), "design": np.tile(np.arange(n_d), cfg.rs_budget),
+             "loss": search.loss.ravel(), "best_so_far": search.best_so_far.ravel(),
+             "call_s": np.repeat(search.call_s, n_d)}).to_csv(index=False))
         files.append("random_search.csv")
     files.append(_responses(out, cfg, man, histories, wide))
 
@@ -349,6 +366,7 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
                     broken_runs=int(len(broken)), fixed_runs=int(len(fixed)))
     rp.dump_json(os.path.join(out, "run.json"), run_json)
     files.append("run.json")
+    swap_in(out, final)
     return files
 
 

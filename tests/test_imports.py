@@ -1,0 +1,123 @@
+"""The package's import graph, read from the source with ``ast``: no cycles, and every import (at the top of a file or
+inside a function) goes down or sideways in the layer order written in README.md's "Layout" section.
+
+A cycle or an upward import fails here with the chain or the offending line; the helpers are also checked on a
+deliberately cyclic graph so the test itself can fail.
+"""
+import ast
+import pathlib
+import re
+
+import pytest
+
+PACKAGE = pathlib.Path(__file__).resolve().parent.parent / "hydrojax"
+
+# README "Layout": each floor may import from its own floor and the floors below it, never above.
+LAYERS = [
+    ["version", "units", "devices", "params", "numerics", "tables", "datafiles", "fileio", "configs", "cycles",
+     "metrics", "fmvss126"],
+    ["components"],
+    ["control", "vehicle"],
+    ["design"],
+    ["truck", "conventional", "models"],
+    ["scenarios", "simulate", "handling", ""],          # "" is the package itself (hydrojax/__init__.py)
+    ["datagen", "reports", "sweep", "tune", "bench", "bench_vehicle"],
+]
+
+
+def module_name(path: pathlib.Path, package: pathlib.Path = PACKAGE) -> str:
+    parts = list(path.relative_to(package.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(package: pathlib.Path = PACKAGE) -> dict[str, dict[str, int]]:
+    """module -> {imported hydrojax module: line}; ``from . import x`` counts as importing module ``x`` when it is
+    one, else the package."""
+    files = {module_name(p, package): p for p in package.rglob("*.py")}
+    graph = {}
+    for mod, path in files.items():
+        pkg = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        edges = {}
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = pkg.split(".")[:len(pkg.split(".")) - node.level + 1]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                subs = [f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in files]
+                found = subs or ([target] if target in files else [])
+            elif isinstance(node, ast.Import):
+                found = [a.name for a in node.names if a.name in files]
+            else:
+                continue
+            for t in found:
+                if t != mod:
+                    edges.setdefault(t, node.lineno)
+        graph[mod] = edges
+    return graph
+
+
+def find_cycle(graph) -> list[str] | None:
+    """One import cycle as a chain [a, b, ..., a], or None."""
+    state = {}
+
+    def visit(m, chain):
+        state[m] = "open"
+        for t in graph.get(m, ()):
+            if state.get(t) == "open":
+                return chain[chain.index(t):] + [t]
+            if t not in state and (c := visit(t, chain + [t])):
+                return c
+        state[m] = "done"
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (c := visit(m, [m])):
+            return c
+    return None
+
+
+def layer(mod: str) -> int:
+    first = mod.split(".")[1] if "." in mod else ""
+    for i, names in enumerate(LAYERS):
+        if first in names:
+            return i
+    raise AssertionError(f"{mod}: not placed in a layer (add it to LAYERS and to README's Layout)")
+
+
+def upward_imports(graph) -> list[str]:
+    return [f"{m} (floor {layer(m)}) imports {t} (floor {layer(t)}) at line {line}"
+            for m, edges in sorted(graph.items()) for t, line in sorted(edges.items()) if layer(t) > layer(m)]
+
+
+def test_the_package_has_no_import_cycle():
+    assert find_cycle(import_graph()) is None, " -> ".join(find_cycle(import_graph()))
+
+
+def test_every_import_follows_the_documented_layer_order():
+    assert upward_imports(import_graph()) == []
+
+
+def test_the_checks_fail_on_a_deliberate_cycle_and_an_upward_import(tmp_path):
+    pkg = tmp_path / "hydrojax"
+    (pkg / "components").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "components" / "__init__.py").write_text("")
+    (pkg / "units.py").write_text("from .components import engine\n")                 # floor 0 -> floor 1
+    (pkg / "components" / "engine.py").write_text("def f():\n    from .. import units\n")   # inside a function
+    graph = import_graph(pkg)
+    assert find_cycle(graph) in (["hydrojax.units", "hydrojax.components.engine", "hydrojax.units"],
+                                 ["hydrojax.components.engine", "hydrojax.units", "hydrojax.components.engine"])
+    assert upward_imports(graph) == ["hydrojax.units (floor 0) imports hydrojax.components.engine (floor 1) at line 1"]
+
+
+def test_the_readme_documents_the_same_layers():
+    readme = (PACKAGE.parent / "README.md").read_text(encoding="utf-8")
+    layout = readme[readme.index("## Layout"):]
+    layout = layout[:layout.index("\n## ", 1)]
+    floors = re.findall(r"^(\d)\. (.*?)(?=^\d\. |\Z)", layout, re.S | re.M)
+    assert len(floors) == len(LAYERS), "README's Layout lists another number of floors"
+    for (number, text), names in zip(floors, LAYERS):
+        for name in filter(None, names):
+            assert re.search(rf"[`/]{name}[`/]", text), f"README's Layout floor {number} does not name {name}"
