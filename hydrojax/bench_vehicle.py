@@ -14,6 +14,7 @@ import numpy as np
 
 from . import vehicle as V
 from .devices import use_host_devices
+from .numerics import cast_floats
 
 
 def _flops(fn, *args):
@@ -23,24 +24,19 @@ def _flops(fn, *args):
     return float((ca or {}).get("flops", float("nan"))), float((ca or {}).get("transcendentals", float("nan")))
 
 
-def _cast(tree, dtype):
-    return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, tree)
-
-
 def bench(batch=1024, steps=500, dtype="float32", repeats=3):
     dt = V.DEFAULT_DT
     dtype = jnp.dtype(dtype)
     base = V.prepare(V.vehicle_params())
     masses = np.linspace(3000.0, 4200.0, batch)
     designs = jax.vmap(lambda m: V.prepare(V.vehicle_params(mass=m)))(jnp.asarray(masses))
-    designs = _cast(designs, dtype)
-    one = _cast(base, dtype)
+    designs = cast_floats(designs, dtype)
+    one = cast_floats(base, dtype)
 
-    s_full = _cast(V.initial_state(base, 22.0), dtype)
-    u_full = _cast(V.VehicleInputs(steer=0.02, t_pm=jnp.full(4, 30.0), brake=jnp.zeros(4)), dtype)
-    s_str = _cast(V.initial_state_straight(base, 22.0), dtype)
-    u_str = _cast(V.StraightInputs(t_pm=jnp.full(2, 30.0), brake=jnp.zeros(2)), dtype)
+    s_full = cast_floats(V.initial_state(base, 22.0), dtype)
+    u_full = cast_floats(V.VehicleInputs(steer=0.02, t_pm=jnp.full(4, 30.0), brake=jnp.zeros(4)), dtype)
+    s_str = cast_floats(V.initial_state_straight(base, 22.0), dtype)
+    u_str = cast_floats(V.StraightInputs(t_pm=jnp.full(2, 30.0), brake=jnp.zeros(2)), dtype)
 
     rows = []
     for name, step, s0, u in (("full 7-DOF", V.vehicle_step, s_full, u_full),

@@ -3,13 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def cast(tree, dtype):
-    """Cast every floating leaf of ``tree`` to ``dtype`` (ints and bools untouched)."""
-    def f(x):
-        x = jnp.asarray(x)
-        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
-    return jax.tree_util.tree_map(f, tree)
+from hydrojax.numerics import cast_floats as cast  # noqa: F401  (every floating leaf as dtype; ints, bools kept)
 
 
 def tree_allclose(a, b, rtol, atol=0.0):

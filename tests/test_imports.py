@@ -8,8 +8,6 @@ import ast
 import pathlib
 import re
 
-import pytest
-
 PACKAGE = pathlib.Path(__file__).resolve().parent.parent / "hydrojax"
 
 # README "Layout": each floor may import from its own floor and the floors below it, never above.

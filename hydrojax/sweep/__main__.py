@@ -204,8 +204,6 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     write_marker(out, "hydrojax.sweep", config_hash=config_hash)      # first: --force may delete it, --resume checks it
     cache = compilation_cache(args.cache)
 
-    import json
-
     import jax
     import numpy as np
 
