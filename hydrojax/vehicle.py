@@ -495,3 +495,72 @@ def vehicle_step_straight(params, state: StraightState, inputs: StraightInputs, 
         p_aero=f_aero * vxm, p_grade=f_grade * vxm, ax=ax, ay=z, roll=z, mz=z, mz_fx=z)
     new = StraightState(vx=vx_n, x=state.x + dt * vxm, omega=omega + d_omega, ax=ax, ax_prev=state.ax)
     return new, out
+
+
+# ------------------------------------------------------------------------------------ the quasi-static step
+
+@pytree_dataclass
+class SteadyOutputs:
+    """What :func:`vehicle_step_steady` returns beside the state."""
+    out: VehicleOutputs = state("the vehicle outputs, powers at the step's speeds")
+    p_prediction: jnp.ndarray = state("shaft power booked at the predicted mid-step speed minus that at the achieved "
+                                      "one (the quasi-static model's timing term, audit 'mismatch')", "W")
+
+
+def steady_wheel_speed(params, v_mid, fx, ax):
+    """``(omega, kappa, fz, fx)`` per axle wheel (2,): the spin speed of a wheel rolling at ``v_mid`` (m/s) with the
+    steady slip of its tyre force ``fx`` (N, clipped to the tyre's peak) at the normal loads of the acceleration
+    ``ax``."""
+    pv = _prepared(params)
+    fz = pv.chassis.fz0 + pv.chassis.kx * ax
+    kappa, fx = ty.steady_slip(pv.params.tire, fx, fz)
+    return v_mid * (1.0 + kappa) / pv.params.tire.radius, kappa, fz, fx
+
+
+def vehicle_step_steady(params, state: StraightState, inputs: StraightInputs, omega_mid, v_mid_pred, dt):
+    """The straight-line vehicle over one long step without wheel dynamics (the quasi-static model).
+
+    The wheels roll at ``omega_mid`` (per axle wheel: the predicted mid-step speed with the steady tyre slip,
+    :func:`steady_wheel_speed`), so their spin energy is ``(m_eff - m) v^2/2``. The body speed follows
+    ``m_eff dV = dt (sum T_gear/R - F_aero - F_grade - F_res)``: aero drag at the predicted mid-step speed, the
+    brakes and rolling resistance one Coulomb-like resistive force (as in :func:`vehicle_step_straight`) that holds
+    the truck at rest and never reverses it. Powers: shaft, gear, brake and rolling at ``omega_mid``; aero and grade at
+    the achieved mid-step speed; the tyre slip ``T_net (omega_mid R - v_pred)/R``; the difference between the
+    predicted and achieved mid-step speed ``T_net (v_pred - v_mid)/R`` is reported apart (``p_prediction``), so
+    ``d(KE)/dt = p_pm - losses - p_prediction`` holds to roundoff.
+    """
+    pv = _prepared(params)
+    p, cd = pv.params, pv.chassis
+    big_r, wp = p.tire.radius, p.wheel
+    m_eff = p.chassis.mass + 2.0 * jnp.sum(pv.inertia) / (big_r * big_r)
+    vx = state.vx
+    t_gear = wh.gear_torque(wp, inputs.t_pm, omega_mid)
+    fz = cd.fz0 + cd.kx * state.ax
+    cap_b = wh.brake_capacity(wp, inputs.brake)
+    cap_rr = wh.rolling_moment(p.chassis.rolling_resistance, fz, big_r)
+    f_aero = ch.aero_drag(cd, v_mid_pred)
+    f_grade = ch.grade_force(cd)
+    v_free = vx + dt * (2.0 * jnp.sum(t_gear) / big_r - f_aero - f_grade) / m_eff
+    dv_cap = dt * 2.0 * jnp.sum(cap_b + cap_rr) / (big_r * m_eff)
+    dv_res = jnp.clip(v_free, -dv_cap, dv_cap)                   # the resistive force stops the truck, no further
+    vx_n = v_free - dv_res
+    share = (cap_b + cap_rr) / jnp.maximum(jnp.sum(cap_b + cap_rr), 1e-9)
+    t_res = 0.5 * dv_res * m_eff * big_r / dt * share            # per wheel (two per axle), along the motion
+    t_brake, t_rr = wh.split_resistive(t_res, cap_b, cap_rr)
+    vxm = 0.5 * (vx + vx_n)
+    t_net = t_gear - t_res
+    g_tpm = wp.gear_ratio * inputs.t_pm
+    ax = (vx_n - vx) / dt
+    kappa = omega_mid * big_r / jnp.maximum(jnp.abs(v_mid_pred), 1e-6) - 1.0
+    z = jnp.zeros_like(vx)
+    out = VehicleOutputs(
+        fx=t_net / big_r, fy=jnp.zeros_like(t_net), fz=fz, kappa=kappa, alpha=jnp.zeros_like(t_net),
+        lifted=jnp.where(fz <= 0.0, 1.0, 0.0).astype(vx.dtype), t_gear=t_gear, t_brake=t_brake, t_rr=t_rr,
+        omega_mid=omega_mid, p_pm=2.0 * jnp.sum(g_tpm * omega_mid),
+        p_gear_loss=2.0 * jnp.sum((g_tpm - t_gear) * omega_mid), p_brake=2.0 * jnp.sum(t_brake * omega_mid),
+        p_rolling=2.0 * jnp.sum(t_rr * omega_mid), p_slip=2.0 * jnp.sum(t_net * (omega_mid - v_mid_pred / big_r)),
+        p_aero=f_aero * vxm, p_grade=f_grade * vxm, ax=ax, ay=z, roll=z, mz=z, mz_fx=z)
+    p_prediction = 2.0 * jnp.sum(t_net) * (v_mid_pred - vxm) / big_r
+    new = StraightState(vx=vx_n, x=state.x + dt * vxm, omega=jnp.zeros_like(state.omega) + vx_n / big_r, ax=ax,
+                        ax_prev=state.ax)
+    return new, SteadyOutputs(out=out, p_prediction=p_prediction)

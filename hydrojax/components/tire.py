@@ -273,3 +273,19 @@ def slip_power(fx, fy, vx_wheel, vy_wheel, omega, radius):
     so the dissipated power is ``Fx*(omega*R - vx) - Fy*vy``.
     """
     return fx * (omega * radius - vx_wheel) - fy * vy_wheel
+
+
+def steady_slip(p: TireParams, fx, fz, iterations: int = 2):
+    """Slip ratio at which the pure longitudinal force is ``fx`` at load ``fz`` (the steady slip of a wheel rolling
+    without spin-up, for the quasi-static model), and the force actually carried, ``fx`` clipped to 98 % of the peak
+    ``mux*Fz``. Newton from the linear ``fx/K_x``, ``iterations`` steps on :func:`combined_forces` at alpha = 0 (the
+    pure curve), slope floored at 10 % of K_x (the clip keeps the target below the peak, where the slope is > 0)."""
+    zero = jnp.zeros_like(fx)
+    f0 = combined_forces(p, zero, zero, fz)
+    k0 = jnp.maximum(f0.dfx_dkappa, 1.0)
+    target = jnp.clip(fx, -0.98 * f0.fx_max, 0.98 * f0.fx_max)
+    kappa = target / k0
+    for _ in range(iterations):
+        f = combined_forces(p, kappa, zero, fz)
+        kappa = kappa - (f.fx - target) / jnp.maximum(f.dfx_dkappa, 0.1 * k0)
+    return kappa, target

@@ -293,12 +293,18 @@ def hydraulic_nodes(pp: Prepared, s: TruckState) -> Nodes:
     """Both vessels at the start of the step and the machines' port pressure differences (line drops at the
     previous step's flows)."""
     d = pp.design
-    acc = gas.observe(d.accumulator, pp.acc, s.acc)
     lp_state = _lp_state(pp, s)
-    res = gas.observe(d.reservoir, pp.res, lp_state)
+    return nodes_at(pp, gas.observe(d.accumulator, pp.acc, s.acc), gas.observe(d.reservoir, pp.res, lp_state),
+                    lp_state, s.q_pm, s.q_pump)
+
+
+def nodes_at(pp: Prepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: gas.GasState, q_pm, q_pump) -> Nodes:
+    """The nodes at the vessels' outputs ``acc`` and ``res``, the line drops at the flows ``q_pm`` (per group) and
+    ``q_pump``."""
+    d = pp.design
     dp_node = acc.pressure - res.pressure
-    drop_w = 2.0 * ln.pressure_drop(d.wheel_line, s.q_pm)       # HP + LP line, in the flow's direction
-    drop_p = 2.0 * ln.pressure_drop(d.pump_line, s.q_pump)
+    drop_w = 2.0 * ln.pressure_drop(d.wheel_line, q_pm)       # HP + LP line, in the flow's direction
+    drop_p = 2.0 * ln.pressure_drop(d.pump_line, q_pump)
     return Nodes(acc=acc, res=res, lp_state=lp_state, dp_node=dp_node, drop_w=drop_w, drop_p=drop_p,
                  dp_w=dp_node - drop_w, dp_p=dp_node - drop_p)
 
@@ -306,17 +312,26 @@ def hydraulic_nodes(pp: Prepared, s: TruckState) -> Nodes:
 def driver(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, wg: Wheels, dt) -> Drive:
     """Trace following or a prescribed pedal; the pedal scales the drive capacity (>= 0) or 1 g of braking."""
     d, p_v = pp.design, pp.vehicle.params
-    radius, gear, eta_g = p_v.tire.radius, p_v.wheel.gear_ratio, p_v.wheel.gear_efficiency
+    radius = p_v.tire.radius
     v = s.vehicle.vx
-    t_pm_full = pp.wheel_pm.d * jnp.maximum(nodes.dp_w, 0.0)                  # x = 1 ideal P/M torque
-    drive_fade = smooth_step(nodes.acc.soc, 0.0, d.allocation.drive_soc_fade)  # the accumulator never runs dry
-    t_drive_max = jnp.sum(wg.mult * wg.driven * gear * eta_g * t_pm_full) * drive_fade
-    t_brake_ref = p_v.chassis.mass * p_v.chassis.g * radius                   # pedal -1: 1 g of braking
+    t_pm_full, t_drive_max, t_brake_ref = drive_capacity(pp, nodes, wg)
     drv_state, pedal = driver_pedal(d.driver, s.driver, v, u.v_ref, u.v_ref_ahead, u.pedal, u.use_pedal, pp.m_eff,
                                     road_load(p_v.chassis, v), t_drive_max, t_brake_ref, radius, dt,
                                     u.freeze_pedal)
     t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
     return Drive(driver=drv_state, pedal=pedal, t_total=t_total, t_pm_full=t_pm_full)
+
+
+def drive_capacity(pp: Prepared, nodes: Nodes, wg: Wheels):
+    """``(t_pm_full, t_drive_max, t_brake_ref)``: the ideal x = 1 P/M torque per group at the port pressure, the
+    truck's drive capacity at the wheels (faded as the accumulator empties, so it never runs dry) and the pedal's
+    braking reference (pedal -1: 1 g), N m."""
+    d, p_v = pp.design, pp.vehicle.params
+    gear, eta_g = p_v.wheel.gear_ratio, p_v.wheel.gear_efficiency
+    t_pm_full = pp.wheel_pm.d * jnp.maximum(nodes.dp_w, 0.0)
+    drive_fade = smooth_step(nodes.acc.soc, 0.0, d.allocation.drive_soc_fade)
+    t_drive_max = jnp.sum(wg.mult * wg.driven * gear * eta_g * t_pm_full) * drive_fade
+    return t_pm_full, t_drive_max, p_v.chassis.mass * p_v.chassis.g * p_v.tire.radius
 
 
 def _pm_command(pp: Prepared, s: TruckState, t_wheel, dp_w, driven):
@@ -455,7 +470,13 @@ def wheel_machines(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wg:
     d = pp.design
     _, x_cmd = _pm_command(pp, s, cmd.t_wheel_pm, nodes.dp_w, cmd.engaged)    # disengaged: stroke back to 0
     x_pm = pm.actuator_step(d.wheel_pm, s.x_pm, x_cmd, dt) * wg.driven
-    omega_pm = pp.vehicle.params.wheel.gear_ratio * s.vehicle.omega
+    return machines_at(pp, x_pm, pp.vehicle.params.wheel.gear_ratio * s.vehicle.omega, nodes, cmd, wg)
+
+
+def machines_at(pp: Prepared, x_pm, omega_pm, nodes: Nodes, cmd: Commands, wg: Wheels) -> WheelMachines:
+    """The wheel machines at displacement ``x_pm`` and shaft speed ``omega_pm`` (per group), the port pressures of
+    ``nodes``: flows, torques and losses of the engaged ones."""
+    d = pp.design
     wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, pp.wheel_pm)
     parts = pm.loss_parts(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, pp.wheel_pm)
     on = wg.mult * cmd.engaged

@@ -1,0 +1,168 @@
+"""The series hydraulic hybrid, quasi-static: drive cycles and acceleration runs at steps of 0.1-1 s (docs/model.md
+section 16).
+
+Forward-facing like FASTSim: each step the driver asks for the wheel torque that puts the truck on the trace at the
+step's end (or the prescribed pedal's share of the drive capacity); what the machines, the pressure and the tyres can
+give limits it, and the speed falls behind the trace where it is limited (the EPA trace rule then flags the run).
+Everything else is the dynamic model's own stages and component functions (:mod:`.hybrid`): the hydraulic nodes
+with their line drops, allocation, engagement and braking blend, the wheel machines (``pump_motor.evaluate``),
+power management and the engine's on/off latch, start costs, crank delay and min-BSFC operating point, the HP node
+balance with both vessels' exact thermal relaxation (``gas_accumulator.step``), and the energy audit. Where the
+dynamic model integrates a fast state, this one takes its steady value and books its energy:
+
+- wheel spin: the wheels roll at the predicted mid-step speed with the steady slip of their tyre force
+  (:func:`hydrojax.vehicle.steady_wheel_speed`), the slip power booked as ``tyre_slip``;
+- displacement actuators: at their commands (no lag);
+- engine speed: on the speed controller's reference (its PI's steady state), the pump taking the torque the shaft
+  does not need to follow it;
+- the machines see the predicted mid-step speed; the difference between the shaft power at the predicted and at the
+  achieved speed is the audit's ``mismatch`` (zero wherever the truck is on the trace).
+
+Straight road only (cycles, acceleration); maneuvers need the dynamic model. Batching, scan and metrics are
+:mod:`hydrojax.simulate`'s: run it with ``model=QUASI_STATIC`` and a long ``dt``.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .. import vehicle as veh
+from ..components import engine as eng
+from ..components import pump_motor as pm
+from ..control.driver import road_load
+from ..control.power_management import pm_step
+from ..numerics import lag_step
+from . import hybrid as hy
+from .base import Groups, TruckInputs
+
+__all__ = ["QuasiStaticModel", "QUASI_STATIC", "DEFAULT_DT_QS", "step"]
+
+DEFAULT_DT_QS = 0.5          # s: the step of the agreement evidence (reports/fidelity.md)
+
+
+def demand(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
+    """``(Drive, v_end)``: the wheel torque that reaches the trace at the step's end against the road load at the
+    mid-step speed (or the prescribed pedal's share), as a pedal of the drive capacity or of 1 g of braking; and the
+    end speed it predicts (the trace where the pedal is within its stops)."""
+    p_v = pp.vehicle.params
+    radius, v = p_v.tire.radius, s.vehicle.vx
+    t_pm_full, t_drive_max, t_brake_ref = hy.drive_capacity(pp, nodes, wg)
+    v_ref = jnp.maximum(u.v_ref, 0.0)
+    t_dem = (pp.m_eff * (v_ref - v) / dt + road_load(p_v.chassis, 0.5 * (v + v_ref))) * radius
+    raw = jnp.where(t_dem >= 0.0, t_dem / jnp.maximum(t_drive_max, 1.0), t_dem / t_brake_ref)
+    prescribed = u.use_pedal > 0.5
+    pedal = jnp.where(prescribed, u.pedal, jnp.clip(raw, -1.0, 1.0))
+    t_total = jnp.where(pedal >= 0.0, pedal * t_drive_max, pedal * t_brake_ref)
+    limited = prescribed | (jnp.abs(raw) > 1.0)
+    v_lim = v + dt * (t_total / radius - road_load(p_v.chassis, v)) / pp.m_eff
+    v_end = jnp.maximum(jnp.where(limited, v_lim, v_ref), 0.0)
+    drv = s.driver.replace(pedal=pedal)
+    return hy.Drive(driver=drv, pedal=pedal, t_total=t_total, t_pm_full=t_pm_full), v_end
+
+
+def engine_and_pump(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, drive: hy.Drive, v_mid,
+                    dt) -> hy.EnginePump:
+    """Power management, the on/off latch, starts and crank delay as the dynamic model. The engine speed follows its
+    operating point's through the speed controller's reference filter (``tau_ref``, exact first-order step; the
+    dynamic model's PI holds the speed on that reference), spins down under ``drag_off`` when off and is held while
+    cranking; the pump takes what the shaft gives beyond the spin-up torque ``J dw/dt`` (its displacement from
+    :func:`hydrojax.components.pump_motor.x_for_torque`). Torques and powers at the mid-step speed, so the shaft's
+    kinetic energy balances exactly; where the pump cannot take the torque asked (displacement at a stop) the shaft
+    speeds up by the balance instead and the difference is the audit's ``mismatch``."""
+    d = pp.design
+    e = d.engine
+    dp_p = nodes.dp_p
+    ratio = e.pump_drive_ratio
+    t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
+    p_max = eng.max_power(e, t_pump_max, omega_max)
+    p_demand = jnp.maximum(drive.t_total * v_mid / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
+    pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
+    es, started, _ = eng.on_off_step(e, s.engine, request, dt)
+    crank = eng.cranking(e, es)
+    start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
+    on = es.on
+    fire = on * (1.0 - crank)
+    omega_des, torque_des, _, _ = eng.operating_point(e, p_cmd, t_pump_max, omega_max)
+    w0 = es.omega                                           # after a start's spin-up to idle
+    w_fire = lag_step(w0, jnp.maximum(omega_des, e.omega_idle), e.tau_ref, dt, jnp.inf)
+    w_off = eng.speed_step(e, w0, -e.drag_off, 0.0, dt)
+    w_pred = jnp.where(fire > 0.5, w_fire, jnp.where(on > 0.5, w0, w_off))
+    w_mid = 0.5 * (w0 + w_pred)
+    torque_brake, torque_shaft = eng.shaft_torque(e, on, w_mid, torque_des * on, crank)
+    spin = e.j_eq * (w_pred - w0) / dt                      # the torque that spins the shaft as predicted
+    x_pump = -pm.x_for_torque(d.pump, -(torque_shaft - spin) / ratio, ratio * w_mid, dp_p, pp.pump)
+    x_pump = jnp.clip(x_pump, 0.0, 1.0) * fire
+    pmp = pm.evaluate(d.pump, -x_pump, ratio * w_mid, dp_p, pp.pump)
+    q_p = pmp.q_hp * fire
+    t_load = -ratio * pmp.t_shaft * fire
+    torque_shaft = jnp.where(on > 0.5, torque_shaft, spin)  # off: the drag that stops it, exactly
+    w_new = jnp.where(fire > 0.5, eng.speed_step(e, w0, torque_shaft, t_load, dt), w_pred)
+    fuel = eng.fuel_rate(e, w_mid, torque_brake, on, crank) * dt + start_fuel
+    return hy.EnginePump(pm=pm_state, p_cmd=p_cmd, engine=es.replace(omega=w_new, omega_ref=w_new),
+                         started=started, start_fuel=start_fuel, start_acc=start_acc, start_loss=start_loss, on=on,
+                         torque_brake=torque_brake, torque_shaft=torque_shaft, x_pump=x_pump, out=pmp, q_p=q_p,
+                         t_load=t_load, omega_mid=w_mid, firing=fire, fuel=fuel)
+
+
+def _pass(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
+    """The step's stages at the node pressures ``nodes``, from the start state ``s``."""
+    p_v = pp.vehicle.params
+    radius, gear = p_v.tire.radius, p_v.wheel.gear_ratio
+    drive, v_end = demand(pp, s, u, nodes, wg, dt)
+    v = s.vehicle.vx
+    v_mid = 0.5 * (v + v_end)
+    rolling = s.vehicle.replace(vx=v_mid, omega=jnp.zeros_like(s.vehicle.omega) + v_mid / radius)
+    cmd = hy.allocation_and_braking(pp, s.replace(vehicle=rolling), nodes, drive, wg, 0.0, dt)
+    omega_w, _, _, _ = veh.steady_wheel_speed(pp.vehicle, v_mid, (cmd.t_wheel_pm - cmd.friction) / radius,
+                                              (v_end - v) / dt)
+    _, x_pm = hy._pm_command(pp, s.replace(vehicle=rolling.replace(omega=omega_w)), cmd.t_wheel_pm, nodes.dp_w,
+                             cmd.engaged)
+    wheels = hy.machines_at(pp, x_pm * wg.driven, gear * omega_w, nodes, cmd, wg)
+    engine = engine_and_pump(pp, s, u, nodes, drive, v_mid, dt)
+    hp = hy.hp_balance(pp, s, nodes, cmd, wheels, engine, wg, dt)
+    return drive, v_mid, omega_w, cmd, wheels, engine, hp
+
+
+def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
+    """One quasi-static step of the straight truck: ``(new_state, StepEnergy, StepLog)``.
+
+    Two passes (predictor-corrector): the first at the start-of-step pressures predicts the vessels at the step's
+    end; the second runs at the mid-step pressures, the line drops at the first pass's flows, so the machines' port
+    work matches the gas work to second order in dt (at the start pressures the audit misses ~0.9 % of the fuel
+    energy on UDDS at 1 s)."""
+    if not groups.straight:
+        raise ValueError("the quasi-static model runs the straight-line truck only (cycles, acceleration); "
+                         "maneuvers need the dynamic model")
+    dtype = s.x_pump.dtype
+    wg = hy.Wheels(front=hy._arr(groups.is_front, dtype), mult=hy._arr(groups.multiplicity, dtype),
+                   driven=hy.has_pm(pp.design, groups, dtype))
+    start = hy.hydraulic_nodes(pp, s)
+    *_, wheels, engine, hp = _pass(pp, s, u, start, wg, dt)
+    mid = lambda a, b: jax.tree_util.tree_map(lambda x, y: 0.5 * (x + y), a, b)
+    nodes = hy.nodes_at(pp, mid(start.acc, hp.acc_out), mid(start.res, hp.res_out), start.lp_state, wheels.q_w,
+                        engine.q_p)
+    drive, v_mid, omega_w, cmd, wheels, engine, hp = _pass(pp, s, u, nodes, wg, dt)
+    vs, steady = veh.vehicle_step_steady(pp.vehicle, s.vehicle, veh.StraightInputs(t_pm=wheels.t_pm,
+                                                                                    brake=cmd.friction),
+                                         omega_w, v_mid, dt)
+    zero = jnp.zeros_like(s.vehicle.vx)
+    motion = hy.Motion(vehicle=vs, out=steady.out, yaw=zero, vy=zero, x=vs.x, y=zero, mz_wheel=zero,
+                       side_slip=zero, ay=zero)
+    energy, log = hy.audit(pp, s, nodes, drive, cmd, wheels, engine, hp, motion, wg, dt)
+    w0, w1 = jnp.maximum(s.engine.omega, engine.started * pp.design.engine.omega_idle), engine.engine.omega
+    shaft = ((engine.torque_shaft - engine.t_load) * engine.omega_mid * dt
+             - 0.5 * pp.design.engine.j_eq * (w1 * w1 - w0 * w0))           # booked minus the shaft's energy change
+    energy = energy.replace(mismatch=energy.mismatch + steady.p_prediction * dt + shaft)
+    new = hy.TruckState(vehicle=vs, x_pm=wheels.x_pm, x_pump=engine.x_pump, engine=engine.engine, acc=hp.acc,
+                        res_dtemp=hp.res.dtemp, driver=drive.driver, pm=engine.pm, q_pm=wheels.q_w,
+                        q_pump=engine.q_p, vsc=s.vsc, clutch=cmd.engaged, clutch_idle=cmd.clutch_idle)
+    return new, energy, log
+
+
+class QuasiStaticModel(hy.HybridModel):
+    """The series hydraulic hybrid on long steps (:class:`hydrojax.design.Design`; straight road only)."""
+    name = "quasi_static"
+    step = staticmethod(step)
+
+
+QUASI_STATIC = QuasiStaticModel()
