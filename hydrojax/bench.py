@@ -47,7 +47,9 @@ import numpy as np
 from . import bench_vehicle
 from .fileio import OutputError, check_file, check_writable, run_cli, write_atomic as _write_atomic
 from .design import paper_design, stack_designs
-from .models import model_of
+from .models import QUASI_STATIC, model_of
+from .models.quasi_static import DEFAULT_DT_QS
+from . import bench_fastsim
 from .numerics import cast_floats
 from .scenarios import drive_cycle
 from .devices import use_host_devices
@@ -57,7 +59,7 @@ sim = importlib.import_module("hydrojax.simulate")   # the module: the package a
 __all__ = ["KEYS", "EXECUTOR_KEYS", "main", "run_batch", "run_executors", "step_flops", "device_description",
            "make_designs"]
 
-KEYS = ("executor", "device", "cycle", "batch", "dt_s", "design_s_per_s", "ns_per_design_step", "compile_s",
+KEYS = ("executor", "fidelity", "device", "cycle", "batch", "dt_s", "design_s_per_s", "ns_per_design_step", "compile_s",
         "peak_rss_mb", "flops_per_step", "gflops")
 EXECUTOR_KEYS = ("bench", "executor", "device", "cycle", "batch", "dt_s", "designs", "tasks", "workers",
                  "devices_per_worker", "per_device_batch", "wall_s", "design_s_per_s", "designs_per_s",
@@ -137,10 +139,13 @@ def _steps(scen, dt) -> tuple[int, float]:
     return n_blocks * block_steps, n_blocks * block_steps * dt
 
 
-def _prepared(designs, scen, dtype):
+FIDELITIES = {"dynamic": None, "quasi_static": QUASI_STATIC}      # the model each fidelity runs (None: the design's)
+
+
+def _prepared(designs, scen, dtype, model=None):
     """(model, prepared designs, initial states), batched, exactly as ``simulate``'s per-design run builds them."""
     designs = cast_floats(designs, dtype)
-    model = model_of(designs)
+    model = model or model_of(designs)
     groups = scen.groups
 
     def one(d):
@@ -167,18 +172,18 @@ def _step_fn(model, scen, dt, dtype):
 _FLOPS_CACHE = {}
 
 
-def step_flops(designs, scen, dt, dtype=DTYPE) -> dict:
+def step_flops(designs, scen, dt, dtype=DTYPE, model=None) -> dict:
     """XLA cost analysis of one step of the batch (see the module docstring), per design. The count depends on the
     batch shape, not on the values: cached per (batch, scenario shape, dt, dtype)."""
     n = int(np.asarray(designs.vehicle.chassis.mass).shape[0])
-    key = (n, scen.name, scen.kind, scen.groups, np.shape(scen.trace), float(dt), jnp.dtype(dtype).name)
+    key = (n, scen.name, scen.kind, scen.groups, np.shape(scen.trace), float(dt), jnp.dtype(dtype).name, model)
     if key not in _FLOPS_CACHE:
-        _FLOPS_CACHE[key] = _step_flops(designs, scen, dt, dtype, n)
+        _FLOPS_CACHE[key] = _step_flops(designs, scen, dt, dtype, n, model)
     return dict(_FLOPS_CACHE[key])
 
 
-def _step_flops(designs, scen, dt, dtype, n) -> dict:
-    model, pp, s0 = _prepared(designs, scen, dtype)
+def _step_flops(designs, scen, dt, dtype, n, model=None) -> dict:
+    model, pp, s0 = _prepared(designs, scen, dtype, model)
     trace = jnp.asarray(scen.trace, dtype)
     compiled = jax.jit(_step_fn(model, scen, dt, dtype)).lower(pp, s0, jnp.int32(0), trace).compile()
     ca = compiled.cost_analysis()
@@ -221,23 +226,26 @@ def time_truck_step(designs, scen, dt, steps, shard: bool, dtype=DTYPE, repeats=
 
 # --------------------------------------------------------------------------------------------------- the runs
 
-def run_batch(batch: int, scen, dt: float, device: str, repeats: int = 1) -> tuple[dict, dict]:
-    """Benchmark one batch size. Returns (record, extra: transcendentals, first/steady times, flags)."""
+def run_batch(batch: int, scen, dt: float, device: str, repeats: int = 1,
+              fidelity: str = "dynamic") -> tuple[dict, dict]:
+    """Benchmark one batch size of one fidelity (:data:`FIDELITIES`). Returns (record, extra: transcendentals,
+    first/steady times, flags)."""
+    model = FIDELITIES[fidelity]
     designs = make_designs(batch)
     steps, sim_s = _steps(scen, dt)
     with np.errstate(divide="ignore", invalid="ignore"):      # label MPG of a zero-distance excerpt
         t0 = time.perf_counter()
-        m, _ = sim.simulate(scen, designs, dt=dt, dtype=DTYPE)
+        m, _ = sim.simulate(scen, designs, dt=dt, dtype=DTYPE, model=model)
         first = time.perf_counter() - t0
         steady = float("inf")
         for _ in range(max(1, repeats)):
             t0 = time.perf_counter()
-            m, _ = sim.simulate(scen, designs, dt=dt, dtype=DTYPE)
+            m, _ = sim.simulate(scen, designs, dt=dt, dtype=DTYPE, model=model)
             steady = min(steady, time.perf_counter() - t0)
     rss = _peak_rss_mb()
-    fl = step_flops(designs, scen, dt)
+    fl = step_flops(designs, scen, dt, model=model)
     ns = 1e9 * steady / (batch * steps)
-    rec = dict(executor="local", device=device, cycle=scen.name, batch=int(batch), dt_s=float(dt),
+    rec = dict(executor="local", fidelity=fidelity, device=device, cycle=scen.name, batch=int(batch), dt_s=float(dt),
                design_s_per_s=batch * sim_s / steady, ns_per_design_step=ns, compile_s=max(first - steady, 0.0),
                peak_rss_mb=rss, flops_per_step=fl["flops"], gflops=fl["flops"] / ns)
     extra = dict(first_s=first, steady_s=steady, steps=steps, sim_s=sim_s, transcendentals=fl["transcendentals"],
@@ -262,8 +270,8 @@ def breakdown(batch: int, scen, dt: float, steps: int) -> list[tuple[str, float,
 # --------------------------------------------------------------------------------------------------- the files
 
 def _key(r) -> tuple:
-    return (r.get("bench", "simulate"), r["executor"], r["device"], r["cycle"], int(r["batch"]),
-            round(float(r["dt_s"]), 12))
+    return (r.get("bench", "simulate"), r["executor"], r.get("fidelity", "dynamic"), r["device"], r["cycle"],
+            int(r["batch"]), round(float(r["dt_s"]), 12))
 
 
 def _simulate_records(records):
@@ -279,6 +287,8 @@ def merge(old: list[dict], new: list[dict]) -> list[dict]:
 
 
 def _fmt(x, nd=1) -> str:
+    if x is None:
+        return "-"
     if isinstance(x, float):
         if not np.isfinite(x):
             return str(x)
@@ -291,7 +301,7 @@ def table(records: list[dict]) -> str:
     for r in records:
         cells = []
         for k in KEYS:
-            v = r[k]
+            v = r.get(k, "dynamic" if k == "fidelity" else None)
             nd = 3 if k in ("dt_s", "compile_s", "gflops") else 0 if k in ("flops_per_step",) else 1
             cells.append(_fmt(v, nd))
         lines.append("| " + " | ".join(cells) + " |")
@@ -379,9 +389,39 @@ def report(records: list[dict], run: dict) -> str:
         else:
             txt += f" (no peak estimate: {peak_how})."
         lines += [txt, ""]
+    lines += fidelity_section(here)
     if executors:
         lines.append(executors_section(executors))
     return "\n".join(lines)
+
+
+def fidelity_section(here: list[dict]) -> list[str]:
+    """The models side by side, from this run's records: each fidelity's rate at its largest batch against
+    FASTSim's single-thread rate measured in the same process."""
+    fs = next((r for r in here if r["executor"] == "fastsim"), None)
+    ours = {}
+    for r in here:
+        if r["executor"] == "local" and r["batch"] >= ours.get(r.get("fidelity", "dynamic"), {}).get("batch", 0):
+            ours[r.get("fidelity", "dynamic")] = r
+    if not ours:
+        return []
+    lines = ["## Fidelities and FASTSim", ""]
+    if fs is None:
+        lines += ["FASTSim not measured in this run (`pip install -e \".[bench]\"` adds it).", ""]
+    else:
+        lines += [f"FASTSim {fs.get('fastsim_version', '?')}, its own conventional car ({fs.get('vehicle', '?')}) on "
+                  f"its bundled {fs['cycle'].upper()} at {fs['dt_s']:g} s steps, median of {fs.get('runs', '?')} runs "
+                  f"in this process, one thread: {fs['design_s_per_s']:,.0f} design-s/s.", ""]
+    lines += ["| fidelity | dt (s) | batch | design-s/s | x FASTSim | x dynamic |", "|---|---|---|---|---|---|"]
+    dyn = ours.get("dynamic")
+    for name, r in ours.items():
+        x_fs = f"{r['design_s_per_s'] / fs['design_s_per_s']:.2f}" if fs else "-"
+        x_dyn = f"{r['design_s_per_s'] / dyn['design_s_per_s']:.1f}" if dyn else "-"
+        lines.append(f"| {name} | {r['dt_s']:g} | {r['batch']} | {r['design_s_per_s']:,.0f} | {x_fs} | {x_dyn} |")
+    lines += ["", "Rates from one process run only: machines differ 2-3x, so compare them as these ratios. FASTSim "
+              "simulates a 1-D conventional powertrain one design at a time; hydrojax here a batch of hydraulic "
+              "hybrids over every core.", ""]
+    return lines
 
 
 # --------------------------------------------------------------------------------------------------- the executors
@@ -557,6 +597,29 @@ def splice_section(md: str, section: str) -> str:
 
 # --------------------------------------------------------------------------------------------------- main
 
+def _parse_fidelities(s: str) -> tuple[str, ...]:
+    names = tuple(x.strip() for x in s.split(",") if x.strip())
+    bad = [x for x in names if x not in FIDELITIES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"--fidelity {s!r}: expected a comma-separated list of {', '.join(FIDELITIES)}")
+    return names
+
+
+def _fastsim(cycle: str, runs: int) -> list[dict]:
+    """FASTSim's own conventional car on ``cycle`` (its bundled copy of the cycle), as a record, or nothing (said on
+    the console) where it is not installed or has no such cycle."""
+    if not bench_fastsim.available():
+        print("  FASTSim: not installed (pip install -e \".[bench]\"), skipped", flush=True)
+        return []
+    if cycle not in bench_fastsim.CYCLES:
+        print(f"  FASTSim: no bundled cycle {cycle!r} (has {', '.join(bench_fastsim.CYCLES)}), skipped", flush=True)
+        return []
+    rec = bench_fastsim.run(cycle, runs)
+    print(f"  FASTSim {rec['fastsim_version']} ({rec['vehicle']}), {runs} runs: median {rec['run_ms_median']:.1f} ms "
+          f"-> {rec['design_s_per_s']:,.0f} design-s/s on one thread", flush=True)
+    return [rec]
+
+
 def _parse_batches(s: str) -> list[int]:
     try:
         out = [int(x) for x in s.split(",") if x.strip()]
@@ -599,7 +662,15 @@ def _main(argv) -> int:
                     help=f"comma-separated batch sizes (default {DEFAULT_BATCHES})")
     ap.add_argument("--cycle", default="udds", help="drive cycle name or CSV (default udds)")
     ap.add_argument("--duration", type=float, default=None, help="simulate only the first S seconds (default: all)")
-    ap.add_argument("--dt", type=float, default=sim.DEFAULT_DT, help=f"step, s (default {sim.DEFAULT_DT})")
+    ap.add_argument("--dt", type=float, default=sim.DEFAULT_DT,
+                    help=f"step of the dynamic model, s (default {sim.DEFAULT_DT})")
+    ap.add_argument("--fidelity", type=_parse_fidelities, default=tuple(FIDELITIES),
+                    help="comma-separated models to time: dynamic, quasi_static (default both)")
+    ap.add_argument("--qs-dt", type=float, default=DEFAULT_DT_QS,
+                    help=f"step of the quasi-static model, s (default {DEFAULT_DT_QS})")
+    ap.add_argument("--fastsim-runs", type=int, default=200,
+                    help="runs of FASTSim's own conventional car on the cycle, median taken, in this process (needs "
+                         "the bench extra; 0: skip; default 200)")
     ap.add_argument("--out-dir", default="reports", help="where bench.json and bench.md go (default reports)")
     ap.add_argument("--append", action="store_true",
                     help="merge into an existing bench.json (replacing records with the same executor/device/cycle/"
@@ -653,11 +724,13 @@ def _main(argv) -> int:
     print(f"hydrojax.bench: {device}; cycle {scen.name}, {sim_s:g} s ({steps} steps of {args.dt:g} s); "
           f"batches {args.batches}", flush=True)
     new, extras = [], {}
-    for b in args.batches:
-        rec, ex = run_batch(b, scen, args.dt, device, args.repeats)
+    for fidelity, b in [(f, b) for f in args.fidelity for b in args.batches]:
+        dt = args.dt if fidelity == "dynamic" else args.qs_dt
+        rec, ex = run_batch(b, scen, dt, device, args.repeats, fidelity)
         new.append(rec)
-        extras[b] = ex
-        print(f"  batch {b:>5}: first {ex['first_s']:.2f} s, steady {ex['steady_s']:.3f} s -> "
+        if fidelity == "dynamic":
+            extras[b] = ex
+        print(f"  {fidelity} batch {b:>5}: first {ex['first_s']:.2f} s, steady {ex['steady_s']:.3f} s -> "
               f"{rec['design_s_per_s']:,.0f} design-s/s, {rec['ns_per_design_step']:.1f} ns/design-step, "
               f"compile {rec['compile_s']:.1f} s, {rec['flops_per_step']:.0f} flops/step, {rec['gflops']:.2f} GFLOP/s, "
               f"peak RSS {rec['peak_rss_mb']:.0f} MB" + (f"; {ex['flags']} designs flagged" if ex["flags"] else ""),
@@ -666,6 +739,8 @@ def _main(argv) -> int:
             print(f"  warning: the compiled step holds {ex['while_loops']} while loop(s): XLA counts their body once, "
                   f"so flops_per_step is an undercount", flush=True)
 
+    if args.fastsim_runs > 0:
+        new += _fastsim(scen.name, args.fastsim_runs)
     if args.dask:
         new += run_executors(**exec_args)
     run = dict(command=command, device=device, cycle=scen.name, sim_s=sim_s, steps=steps, dt=args.dt, extras=extras,
