@@ -196,14 +196,14 @@ def _step_flops(designs, scen, dt, dtype, n, model=None) -> dict:
                 bytes=float(ca.get("bytes accessed", float("nan"))) / n, while_loops=whiles)
 
 
-def time_truck_step(designs, scen, dt, steps, shard: bool, dtype=DTYPE, repeats=2) -> float:
+def time_truck_step(designs, scen, dt, steps, shard: bool, dtype=DTYPE, repeats=2, model=None) -> float:
     """ns per design-step of the bare truck step in a ``lax.scan`` (no blocks, sums, monitors or metrics), on one
     device or sharded over all of them like ``simulate``."""
     n = int(np.asarray(designs.vehicle.chassis.mass).shape[0])
     designs = cast_floats(designs, dtype)
     if shard:
         designs, _, _ = sim.shard_batch(designs, n)
-    model, pp, s0 = _prepared(designs, scen, dtype)
+    model, pp, s0 = _prepared(designs, scen, dtype, model)
     trace = jnp.asarray(scen.trace, dtype)
     step_all = _step_fn(model, scen, dt, dtype)
 

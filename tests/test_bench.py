@@ -11,14 +11,15 @@ import hydrojax.bench as bench
 def test_bench_tiny(tmp_path, capsys):
     out = tmp_path / "reports"
     # batches 1 and 2 pad to the same shape on 2 CPU devices: one compile of the simulate program
-    argv = ["--batches", "1,2", "--duration", "2", "--out-dir", str(out), "--no-breakdown"]
+    argv = ["--batches", "1,2", "--duration", "2", "--out-dir", str(out), "--no-breakdown", "--fidelity", "dynamic",
+            "--fastsim-runs", "0"]
     assert bench.main(argv) == 0
     assert "batch     1" in capsys.readouterr().out                      # progress per batch
     records = json.loads((out / "bench.json").read_text())
     assert [r["batch"] for r in records] == [1, 2]
     for r in records:
         assert tuple(r) == bench.KEYS
-        assert r["executor"] == "local" and r["cycle"] == "udds"
+        assert r["executor"] == "local" and r["cycle"] == "udds" and r["fidelity"] == "dynamic"
         assert r["device"].startswith(("cpu x", "gpu x", "tpu x"))
         assert r["dt_s"] == bench.sim.DEFAULT_DT
         for k in ("design_s_per_s", "ns_per_design_step", "peak_rss_mb", "flops_per_step", "gflops"):
@@ -32,10 +33,24 @@ def test_bench_tiny(tmp_path, capsys):
     assert md.count("| local |") == 2 and "## Where the time goes" in md
 
     # --append replaces the record with the same key and keeps the others; no temporary files are left
-    assert bench.main(["--batches", "2", "--duration", "2", "--out-dir", str(out), "--no-breakdown", "--append"]) == 0
+    assert bench.main(["--batches", "2", "--duration", "2", "--out-dir", str(out), "--no-breakdown", "--append",
+                       "--fidelity", "dynamic", "--fastsim-runs", "0"]) == 0
     again = json.loads((out / "bench.json").read_text())
     assert [r["batch"] for r in again] == [1, 2] and again[0] == records[0]
     assert sorted(p.name for p in out.iterdir()) == ["bench.json", "bench.md"]
+
+    # the quasi-static model's records sit beside the dynamic ones (their own key), at its step, in the side-by-side
+    # table of this run
+    assert bench.main(["--batches", "2", "--duration", "2", "--out-dir", str(out), "--no-breakdown", "--append",
+                       "--fidelity", "quasi_static", "--fastsim-runs", "0"]) == 0
+    qs = json.loads((out / "bench.json").read_text())
+    assert [(r["fidelity"], r["batch"]) for r in qs] == [("dynamic", 1), ("dynamic", 2), ("quasi_static", 2)]
+    assert qs[-1]["dt_s"] == bench.DEFAULT_DT_QS and tuple(qs[-1]) == bench.KEYS
+    assert qs[-1]["design_s_per_s"] > 0.0
+    md = (out / "bench.md").read_text()
+    assert "## Fidelities and FASTSim" in md and "| quasi_static | 0.5 | 2 |" in md
+    with pytest.raises(SystemExit):
+        bench.main(["--fidelity", "bogus", "--out-dir", str(out)])
 
     # the where-the-time-goes section renders from a measured breakdown (fake numbers: nothing timed here)
     run = dict(command="x", device=records[0]["device"], cycle="udds", sim_s=2.0, steps=200, dt=0.01,

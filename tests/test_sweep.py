@@ -76,6 +76,7 @@ def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
     (("sense = \"min\"", "sense = \"down\""), "objectives[1].sense"),
     (("metric = \"udds60.fuel_kg\"", "metric = \"udds60.fuel\""), "unknown metric"),
     (("samples = 3", "samples = -3"), "variations.samples"),
+    (("chunk = 4", "chunk = 4\nfidelity = \"fast\""), "run.fidelity"),
 ])
 def test_config_errors_name_the_key_exit_2_and_write_nothing(tmp_path, cycles, capsys, edit, message):
     cfg = write_cfg(tmp_path, cycles, **{edit[0]: edit[1]})
@@ -261,3 +262,25 @@ def test_designs_do_not_depend_on_the_order_keys_are_written_in(tmp_path, cycles
         "\"accumulator.volume\" = [0.06, 0.10]": "\"wheel_pm.displacement\" = [45e-6, 75e-6]\n"
                                                    "\"accumulator.volume\" = [0.06, 0.10]"}))
     assert generate(cfg) == generate(config_from_json(json.loads(spec_text(cfg))))
+
+
+@pytest.mark.slow
+def test_a_quasi_static_sweep_runs_its_cycles_on_that_model(tmp_path, cycles, clean_run, capsys):
+    cfg = write_cfg(tmp_path, cycles, **{"chunk = 4": "chunk = 4\nfidelity = \"quasi_static\""})
+    assert main([cfg, "--dry-run"]) == 0
+    rate = lambda out: float(out.split(" design-s/s")[0].rsplit(" ", 1)[1])
+    quick = rate(capsys.readouterr().out)
+    assert main([clean_run[0], "--dry-run"]) == 0
+    assert quick > 10.0 * rate(capsys.readouterr().out)   # the estimate knows the fidelity
+    before = TRACE_COUNT["n"]
+    assert main([cfg, "--out", str(tmp_path / "qs")]) == 0
+    # two cycles x (the chunk shape, the paper reference) on the quasi-static model; the conventional reference
+    # runs the dynamic model, compiled already by clean_run
+    assert TRACE_COUNT["n"] - before == 4
+    df = pd.read_csv(tmp_path / "qs" / "results.csv")
+    dyn = pd.read_csv(os.path.join(clean_run[1], "results.csv"))
+    assert (df.status == "ok").all() and list(df.design_id) == list(dyn.design_id)
+    # 60 s excerpts: engine starts and the end SOC weigh more than on a whole cycle; the fuel still agrees closely
+    both = df.merge(dyn, on="design_id", suffixes=("_qs", "_dyn"))
+    err = both["udds60.fuel_kg_qs"] / both["udds60.fuel_kg_dyn"] - 1.0
+    assert np.all(np.abs(err[both.kind_qs == "design"]) < 0.1), err

@@ -318,3 +318,20 @@ def test_gradients_match_finite_differences(p):
         worst = max(worst, float(err.max()))
         assert np.all(err <= 1e-4), (name, jac[:, :, j], fd)
     print(f"\ngradients vs central FD: worst relative error {worst:.2e}")
+
+
+def test_steady_slip_inverts_the_pure_curve(p):
+    """The quasi-static model's steady slip: the slip at which the pure longitudinal force is the one asked, on the
+    rising branch, the force clipped to 98 % of the peak."""
+    fz = np.array([2000.0, 6000.0, 12000.0])
+    peak = np.asarray(tire.combined_forces(p, 0.0 * fz, 0.0 * fz, fz).fx_max)
+    for frac in (0.0, 0.02, 0.3, 0.7, -0.5, -0.9):
+        kappa, carried = tire.steady_slip(p, frac * peak, fz)
+        np.testing.assert_allclose(carried, frac * peak)
+        np.testing.assert_allclose(tire.pure_fx(p, kappa, fz), frac * peak, rtol=1e-6, atol=1e-6)
+        assert np.all(np.sign(kappa) == np.sign(frac))
+    kappa, carried = tire.steady_slip(p, 1.5 * peak, fz)               # beyond the peak: what the tyre carries
+    np.testing.assert_allclose(carried, 0.98 * peak)
+    np.testing.assert_allclose(tire.pure_fx(p, kappa, fz), 0.98 * peak, rtol=1e-2)
+    peak_kappa = np.asarray(tire.combined_forces(p, kappa, 0.0 * fz, fz).dfx_dkappa)
+    assert np.all(peak_kappa > 0.0)                                  # still on the rising branch

@@ -278,14 +278,22 @@ def slip_power(fx, fy, vx_wheel, vy_wheel, omega, radius):
 def steady_slip(p: TireParams, fx, fz, iterations: int = 2):
     """Slip ratio at which the pure longitudinal force is ``fx`` at load ``fz`` (the steady slip of a wheel rolling
     without spin-up, for the quasi-static model), and the force actually carried, ``fx`` clipped to 98 % of the peak
-    ``mux*Fz``. Newton from the linear ``fx/K_x``, ``iterations`` steps on :func:`combined_forces` at alpha = 0 (the
-    pure curve), slope floored at 10 % of K_x (the clip keeps the target below the peak, where the slope is > 0)."""
-    zero = jnp.zeros_like(fx)
-    f0 = combined_forces(p, zero, zero, fz)
-    k0 = jnp.maximum(f0.dfx_dkappa, 1.0)
-    target = jnp.clip(fx, -0.98 * f0.fx_max, 0.98 * f0.fx_max)
-    kappa = target / k0
+    ``mux*Fz`` (the rising branch of the curve).
+
+    The inverse of the pure MF curve ``Fx = D sin(C atan(phi))``, ``phi = B k - E (B k - atan(B k))``: ``phi`` in
+    closed form from the force, then ``B k`` from ``phi`` by ``iterations`` Newton steps from ``B k = phi`` (the
+    residual is monotone for E < 1; slope floored at 0.05)."""
+    _check(p)
+    fz_c, _, dfz, _ = _load(p, fz)
+    cx = p.PCX1
+    mux = (p.PDX1 + p.PDX2 * dfz) * p.mu_road
+    ex = jnp.minimum(p.PEX1 + p.PEX2 * dfz + p.PEX3 * dfz * dfz, 1.0)
+    bx = (p.PKX1 + p.PKX2 * dfz) * jnp.exp(p.PKX3 * dfz) / (cx * mux)
+    peak = mux * fz_c
+    target = jnp.clip(fx, -0.98 * peak, 0.98 * peak)
+    ratio = target / jnp.maximum(peak, 1e-9)
+    phi = jnp.tan(jnp.arcsin(ratio) / cx)
+    y = phi
     for _ in range(iterations):
-        f = combined_forces(p, kappa, zero, fz)
-        kappa = kappa - (f.fx - target) / jnp.maximum(f.dfx_dkappa, 0.1 * k0)
-    return kappa, target
+        y = y - (y - ex * (y - jnp.arctan(y)) - phi) / jnp.maximum(1.0 - ex * y * y / (1.0 + y * y), 0.05)
+    return y / bx, target

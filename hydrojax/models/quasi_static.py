@@ -1,5 +1,5 @@
 """The series hydraulic hybrid, quasi-static: drive cycles and acceleration runs at steps of 0.1-1 s (docs/model.md
-section 16).
+section 25).
 
 Forward-facing like FASTSim: each step the driver asks for the wheel torque that puts the truck on the trace at the
 step's end (or the prescribed pedal's share of the drive capacity); what the machines, the pressure and the tyres can
@@ -32,12 +32,23 @@ from ..components import pump_motor as pm
 from ..control.driver import road_load
 from ..control.power_management import pm_step
 from ..numerics import lag_step
+from ..params import pytree_dataclass, state
 from . import hybrid as hy
 from .base import Groups, TruckInputs
 
-__all__ = ["QuasiStaticModel", "QUASI_STATIC", "DEFAULT_DT_QS", "step"]
+__all__ = ["QuasiStaticModel", "QUASI_STATIC", "DT", "DEFAULT_DT_QS", "default_dt", "step"]
 
-DEFAULT_DT_QS = 0.5          # s: the step of the agreement evidence (reports/fidelity.md)
+# s, per scenario kind: the steps of the agreement evidence (reports/fidelity.md). Acceleration runs are short and
+# their launch (engine spin-up, pressure build-up) needs the finer step for 0-60 within 2 %.
+DT = {"cycle": 0.5, "acceleration": 0.1}
+DEFAULT_DT_QS = DT["cycle"]
+
+
+def default_dt(scenario) -> float:
+    """The quasi-static step for ``scenario`` (:data:`DT` by its kind)."""
+    if scenario.kind not in DT:
+        raise ValueError(f"the quasi-static model runs cycles and acceleration runs, not {scenario.kind!r}")
+    return DT[scenario.kind]
 
 
 def demand(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
@@ -60,20 +71,16 @@ def demand(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, w
     return hy.Drive(driver=drv, pedal=pedal, t_total=t_total, t_pm_full=t_pm_full), v_end
 
 
-def engine_and_pump(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, drive: hy.Drive, v_mid,
-                    dt) -> hy.EnginePump:
-    """Power management, the on/off latch, starts and crank delay as the dynamic model. The engine speed follows its
-    operating point's through the speed controller's reference filter (``tau_ref``, exact first-order step; the
-    dynamic model's PI holds the speed on that reference), spins down under ``drag_off`` when off and is held while
-    cranking; the pump takes what the shaft gives beyond the spin-up torque ``J dw/dt`` (its displacement from
-    :func:`hydrojax.components.pump_motor.x_for_torque`). Torques and powers at the mid-step speed, so the shaft's
-    kinetic energy balances exactly; where the pump cannot take the torque asked (displacement at a stop) the shaft
-    speeds up by the balance instead and the difference is the audit's ``mismatch``."""
+def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, drive: hy.Drive, v_mid,
+           dt) -> hy.EnginePump:
+    """The engine over the step, its pump not yet placed (see :func:`pump_at`). Power management, the on/off latch,
+    starts and crank delay as the dynamic model. The speed follows the operating point's through the speed
+    controller's reference filter (``tau_ref``, exact first-order step; the dynamic model's PI holds the speed on that
+    reference), spins down under ``drag_off`` when off and is held while cranking. Torques at the mid-step speed, so
+    the shaft's kinetic energy balances exactly."""
     d = pp.design
     e = d.engine
-    dp_p = nodes.dp_p
-    ratio = e.pump_drive_ratio
-    t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
+    t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, nodes.dp_p, d.pump.speed_rated)
     p_max = eng.max_power(e, t_pump_max, omega_max)
     p_demand = jnp.maximum(drive.t_total * v_mid / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
     pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
@@ -90,24 +97,48 @@ def engine_and_pump(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy
     w_mid = 0.5 * (w0 + w_pred)
     torque_brake, torque_shaft = eng.shaft_torque(e, on, w_mid, torque_des * on, crank)
     spin = e.j_eq * (w_pred - w0) / dt                      # the torque that spins the shaft as predicted
-    x_pump = -pm.x_for_torque(d.pump, -(torque_shaft - spin) / ratio, ratio * w_mid, dp_p, pp.pump)
-    x_pump = jnp.clip(x_pump, 0.0, 1.0) * fire
-    pmp = pm.evaluate(d.pump, -x_pump, ratio * w_mid, dp_p, pp.pump)
-    q_p = pmp.q_hp * fire
-    t_load = -ratio * pmp.t_shaft * fire
     torque_shaft = jnp.where(on > 0.5, torque_shaft, spin)  # off: the drag that stops it, exactly
-    w_new = jnp.where(fire > 0.5, eng.speed_step(e, w0, torque_shaft, t_load, dt), w_pred)
     fuel = eng.fuel_rate(e, w_mid, torque_brake, on, crank) * dt + start_fuel
-    return hy.EnginePump(pm=pm_state, p_cmd=p_cmd, engine=es.replace(omega=w_new, omega_ref=w_new),
+    zero = jnp.zeros_like(w0)
+    return hy.EnginePump(pm=pm_state, p_cmd=p_cmd, engine=es.replace(omega=w_pred, omega_ref=w_pred),
                          started=started, start_fuel=start_fuel, start_acc=start_acc, start_loss=start_loss, on=on,
-                         torque_brake=torque_brake, torque_shaft=torque_shaft, x_pump=x_pump, out=pmp, q_p=q_p,
-                         t_load=t_load, omega_mid=w_mid, firing=fire, fuel=fuel)
+                         torque_brake=torque_brake, torque_shaft=torque_shaft, x_pump=zero,
+                         out=pm.evaluate(d.pump, zero, zero, zero, pp.pump), q_p=zero, t_load=zero, omega_mid=w_mid,
+                         firing=fire, fuel=fuel)
 
 
-def _pass(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
-    """The step's stages at the node pressures ``nodes``, from the start state ``s``."""
-    p_v = pp.vehicle.params
-    radius, gear = p_v.tire.radius, p_v.wheel.gear_ratio
+def pump_at(pp: hy.Prepared, ep: hy.EnginePump, nodes: hy.Nodes, dt) -> hy.EnginePump:
+    """The engine pump at the port pressure of ``nodes``: it takes what the shaft gives beyond the spin-up torque
+    ``J dw/dt`` (displacement by :func:`hydrojax.components.pump_motor.x_for_torque`); where it cannot (displacement
+    at a stop) the shaft speeds up by the balance instead, the difference the audit's ``mismatch``."""
+    d = pp.design
+    e = d.engine
+    ratio, fire, w_mid = e.pump_drive_ratio, ep.firing, ep.omega_mid
+    w0 = 2.0 * w_mid - ep.engine.omega
+    spin = e.j_eq * (ep.engine.omega - w0) / dt
+    x_pump = -pm.x_for_torque(d.pump, -(ep.torque_shaft - spin) / ratio, ratio * w_mid, nodes.dp_p, pp.pump)
+    x_pump = jnp.clip(x_pump, 0.0, 1.0) * fire
+    pmp = pm.evaluate(d.pump, -x_pump, ratio * w_mid, nodes.dp_p, pp.pump)
+    t_load = -ratio * pmp.t_shaft * fire
+    w_new = jnp.where(fire > 0.5, eng.speed_step(e, w0, ep.torque_shaft, t_load, dt), ep.engine.omega)
+    return ep.replace(engine=ep.engine.replace(omega=w_new, omega_ref=w_new), x_pump=x_pump, out=pmp,
+                      q_p=pmp.q_hp * fire, t_load=t_load)
+
+
+@pytree_dataclass
+class Controls:
+    """What the controllers decide at the start of the step (at its start pressures)."""
+    drive: hy.Drive = state("the driver's demand")
+    v_mid: jnp.ndarray = state("predicted mid-step speed", "m/s")
+    omega_w: jnp.ndarray = state("wheel spin speed per group at the predicted speed, steady slip", "rad/s")
+    cmd: hy.Commands = state("allocation, engagement and braking")
+    engine: hy.EnginePump = state("the engine over the step, its pump not yet placed")
+
+
+def controls(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt) -> Controls:
+    """The driver's demand and the speed it predicts, allocation and braking at the predicted mid-step speed, the
+    wheels' steady slip, and the engine."""
+    radius = pp.vehicle.params.tire.radius
     drive, v_end = demand(pp, s, u, nodes, wg, dt)
     v = s.vehicle.vx
     v_mid = 0.5 * (v + v_end)
@@ -115,21 +146,27 @@ def _pass(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg
     cmd = hy.allocation_and_braking(pp, s.replace(vehicle=rolling), nodes, drive, wg, 0.0, dt)
     omega_w, _, _, _ = veh.steady_wheel_speed(pp.vehicle, v_mid, (cmd.t_wheel_pm - cmd.friction) / radius,
                                               (v_end - v) / dt)
-    _, x_pm = hy._pm_command(pp, s.replace(vehicle=rolling.replace(omega=omega_w)), cmd.t_wheel_pm, nodes.dp_w,
-                             cmd.engaged)
-    wheels = hy.machines_at(pp, x_pm * wg.driven, gear * omega_w, nodes, cmd, wg)
-    engine = engine_and_pump(pp, s, u, nodes, drive, v_mid, dt)
-    hp = hy.hp_balance(pp, s, nodes, cmd, wheels, engine, wg, dt)
-    return drive, v_mid, omega_w, cmd, wheels, engine, hp
+    return Controls(drive=drive, v_mid=v_mid, omega_w=omega_w, cmd=cmd,
+                    engine=engine(pp, s, u, nodes, drive, v_mid, dt))
+
+
+def hydraulics(pp: hy.Prepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, wg: hy.Wheels, dt):
+    """``(wheels, engine, hp)``: the machines placed for the controls' torques at the pressures of ``nodes``, and the
+    HP node balance over the step."""
+    at_speed = s.replace(vehicle=s.vehicle.replace(vx=c.v_mid, omega=c.omega_w))
+    _, x_pm = hy._pm_command(pp, at_speed, c.cmd.t_wheel_pm, nodes.dp_w, c.cmd.engaged)
+    wheels = hy.machines_at(pp, x_pm * wg.driven, pp.vehicle.params.wheel.gear_ratio * c.omega_w, nodes, c.cmd, wg)
+    ep = pump_at(pp, c.engine, nodes, dt)
+    return wheels, ep, hy.hp_balance(pp, s, nodes, c.cmd, wheels, ep, wg, dt)
 
 
 def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
     """One quasi-static step of the straight truck: ``(new_state, StepEnergy, StepLog)``.
 
-    Two passes (predictor-corrector): the first at the start-of-step pressures predicts the vessels at the step's
-    end; the second runs at the mid-step pressures, the line drops at the first pass's flows, so the machines' port
-    work matches the gas work to second order in dt (at the start pressures the audit misses ~0.9 % of the fuel
-    energy on UDDS at 1 s)."""
+    The controllers decide at the start-of-step pressures (as the dynamic model's sample them); the hydraulics run
+    twice (predictor-corrector): at the start pressures, predicting the vessels at the step's end, then at the
+    mid-step pressures with the line drops at the first flows, so the machines' port work matches the gas work to
+    second order in dt (at the start pressures alone the audit misses 0.4 % of the fuel energy on UDDS at 0.5 s)."""
     if not groups.straight:
         raise ValueError("the quasi-static model runs the straight-line truck only (cycles, acceleration); "
                          "maneuvers need the dynamic model")
@@ -137,25 +174,26 @@ def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
     wg = hy.Wheels(front=hy._arr(groups.is_front, dtype), mult=hy._arr(groups.multiplicity, dtype),
                    driven=hy.has_pm(pp.design, groups, dtype))
     start = hy.hydraulic_nodes(pp, s)
-    *_, wheels, engine, hp = _pass(pp, s, u, start, wg, dt)
+    c = controls(pp, s, u, start, wg, dt)
+    wheels, ep, hp = hydraulics(pp, s, c, start, wg, dt)
     mid = lambda a, b: jax.tree_util.tree_map(lambda x, y: 0.5 * (x + y), a, b)
     nodes = hy.nodes_at(pp, mid(start.acc, hp.acc_out), mid(start.res, hp.res_out), start.lp_state, wheels.q_w,
-                        engine.q_p)
-    drive, v_mid, omega_w, cmd, wheels, engine, hp = _pass(pp, s, u, nodes, wg, dt)
+                        ep.q_p)
+    wheels, ep, hp = hydraulics(pp, s, c, nodes, wg, dt)
     vs, steady = veh.vehicle_step_steady(pp.vehicle, s.vehicle, veh.StraightInputs(t_pm=wheels.t_pm,
-                                                                                    brake=cmd.friction),
-                                         omega_w, v_mid, dt)
+                                                                                    brake=c.cmd.friction),
+                                         c.omega_w, c.v_mid, dt)
     zero = jnp.zeros_like(s.vehicle.vx)
     motion = hy.Motion(vehicle=vs, out=steady.out, yaw=zero, vy=zero, x=vs.x, y=zero, mz_wheel=zero,
                        side_slip=zero, ay=zero)
-    energy, log = hy.audit(pp, s, nodes, drive, cmd, wheels, engine, hp, motion, wg, dt)
-    w0, w1 = jnp.maximum(s.engine.omega, engine.started * pp.design.engine.omega_idle), engine.engine.omega
-    shaft = ((engine.torque_shaft - engine.t_load) * engine.omega_mid * dt
+    energy, log = hy.audit(pp, s, nodes, c.drive, c.cmd, wheels, ep, hp, motion, wg, dt)
+    w0, w1 = jnp.maximum(s.engine.omega, ep.started * pp.design.engine.omega_idle), ep.engine.omega
+    shaft = ((ep.torque_shaft - ep.t_load) * ep.omega_mid * dt
              - 0.5 * pp.design.engine.j_eq * (w1 * w1 - w0 * w0))           # booked minus the shaft's energy change
     energy = energy.replace(mismatch=energy.mismatch + steady.p_prediction * dt + shaft)
-    new = hy.TruckState(vehicle=vs, x_pm=wheels.x_pm, x_pump=engine.x_pump, engine=engine.engine, acc=hp.acc,
-                        res_dtemp=hp.res.dtemp, driver=drive.driver, pm=engine.pm, q_pm=wheels.q_w,
-                        q_pump=engine.q_p, vsc=s.vsc, clutch=cmd.engaged, clutch_idle=cmd.clutch_idle)
+    new = hy.TruckState(vehicle=vs, x_pm=wheels.x_pm, x_pump=ep.x_pump, engine=ep.engine, acc=hp.acc,
+                        res_dtemp=hp.res.dtemp, driver=c.drive.driver, pm=ep.pm, q_pm=wheels.q_w, q_pump=ep.q_p,
+                        vsc=s.vsc, clutch=c.cmd.engaged, clutch_idle=c.cmd.clutch_idle)
     return new, energy, log
 
 

@@ -44,15 +44,23 @@ def _config_hash(cfg) -> str:
 # `python -m hydrojax.bench --batches 1024` measured it on a 2-core CPU (reports/bench.md). A constant, not a read of
 # reports/bench.json: an installed package has no reports folder, and an estimate needs no file to go wrong.
 REFERENCE_RATE = 30400.0
+# A quasi-static design-step costs this many dynamic ones (bench, batch 1024, UDDS, one sitting: 1694 vs 1324 ns)
+QUASI_STATIC_STEP_COST = 1.3
 
 
 def _estimate(cfg, n):
-    """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`)."""
+    """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`), the
+    quasi-static scenarios' at their longer steps (:data:`QUASI_STATIC_STEP_COST`). Returns (s, the overall
+    design-s/s it assumes)."""
     import hydrojax as hj
-    rate = REFERENCE_RATE
-    seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
+    from ..models.quasi_static import DT
+    scen = [(hj.drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
+    scen += [(30.0, "acceleration")] if cfg.acceleration else []
+    seconds = sum(s for s, _ in scen)
+    speedup = {k: (DT[k] / cfg.dt / QUASI_STATIC_STEP_COST if cfg.fidelity == "quasi_static" else 1.0) for k in DT}
+    cost = sum(s / (REFERENCE_RATE * speedup[kind]) for s, kind in scen)
     chunks = -(-n // cfg.chunk)
-    return (chunks * cfg.chunk + 2) * seconds / rate + 15.0 * len(cfg.scenario_names), rate
+    return (chunks * cfg.chunk + 2) * cost + 15.0 * len(cfg.scenario_names), seconds / max(cost, 1e-12)
 
 
 def _require_a_valid_design(cfg, n):

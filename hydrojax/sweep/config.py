@@ -39,9 +39,11 @@ Schema (README "Sweep configs" has an example)::
     config = "tune_vsc.toml"           # its gains, maneuvers, loss, optimizer; its [designs] are ignored); costly
     [run]
     chunk = 256                        # designs per compiled chunk (the last is padded)
-    dt = 0.01
+    dt = 0.01                          # the dynamic model's step (maneuvers always, cycles when dynamic)
     dtype = "float32"
     color_by = "wheel_pm.displacement"
+    fidelity = "dynamic"               # or "quasi_static": cycles and 0-60 on the quasi-static model at its own
+                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~40x faster
 """
 from __future__ import annotations
 
@@ -61,7 +63,8 @@ TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objec
             "tune"}
 VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
 SCEN_KEYS = {"cycles", "acceleration", "handling"}
-RUN_KEYS = {"chunk", "dt", "dtype", "color_by"}
+RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity"}
+FIDELITIES = ("dynamic", "quasi_static")
 DATA_KEYS = {"engine_map", "engine_wot"}
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
@@ -89,6 +92,7 @@ class SweepConfig:
     dt: float = 0.01
     dtype: str = "float32"
     color_by: str | None = None
+    fidelity: str = "dynamic"          # the model of the cycles and acceleration runs (handling: always dynamic)
     raw: dict = field(default_factory=dict)
 
     @property
@@ -243,6 +247,9 @@ def load_config(path: str) -> SweepConfig:
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         _fail(f"run.dtype = {dtype!r}: expected 'float32' or 'float64'")
+    fidelity = run.get("fidelity", "dynamic")
+    if fidelity not in FIDELITIES:
+        _fail(f"run.fidelity = {fidelity!r}: expected one of {', '.join(FIDELITIES)}")
     color_by = run.get("color_by")
     varied = list(ranges) + list(grid) + list(choices)
     if color_by is not None and color_by not in varied:
@@ -266,7 +273,8 @@ def load_config(path: str) -> SweepConfig:
     sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
-                     handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, raw=cfg)
+                     handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
+                     raw=cfg)
     return sc
 
 

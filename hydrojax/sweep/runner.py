@@ -90,6 +90,18 @@ def _handling(cfg, designs):
     return handling.summarize(designs, dt=cfg.dt, driver=cfg.handling)
 
 
+def _model(cfg, scenario, designs) -> dict:
+    """``simulate``'s model and step for a scenario of the sweep: the quasi-static model at its own step where the
+    config asks for it and the design is a hybrid (the conventional reference has no quasi-static model), else the
+    dynamic one at ``run.dt``."""
+    from ..design import Design
+    from ..models import QUASI_STATIC
+    from ..models.quasi_static import default_dt
+    if cfg.fidelity == "quasi_static" and isinstance(designs[0], Design):
+        return dict(dt=default_dt(scenario), model=QUASI_STATIC)
+    return dict(dt=cfg.dt)
+
+
 def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
     """Simulate a list of designs (all valid) on every scenario; one row per design."""
     import jax.numpy as jnp
@@ -98,7 +110,7 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     per_scen = {}
     for name, sc in scenarios:
-        per_scen[name], _ = hj.simulate(sc, designs, dt=cfg.dt, dtype=dtype)
+        per_scen[name], _ = hj.simulate(sc, designs, dtype=dtype, **_model(cfg, sc, designs))
     if cfg.handling:
         per_scen["handling"] = _handling(cfg, designs)
     rows = []
@@ -302,8 +314,7 @@ def config_json(cfg: SweepConfig) -> dict:
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
-                dtype=cfg.dtype,
-                color_by=cfg.color_by)
+                dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity)
 
 
 def config_from_json(d: dict) -> SweepConfig:

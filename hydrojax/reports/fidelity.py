@@ -1,0 +1,295 @@
+"""The quasi-static model against the dynamic one: ``reports/fidelity.md`` (#16 item 2).
+
+Usage: ``python -m hydrojax.reports.fidelity [--config sweeps/paper.toml] [--designs 256] [--out reports]``.
+Everything is simulated here, both models in one process: the paper truck at every step size (MPG and 0-60 against
+the 10 ms dynamic model, ``fidelity_step.png``), the audit terms of both on each cycle (which mechanism moves the
+answer), and the first ``--designs`` designs of the sweep config (its LHS around the paper design): combined-label
+MPG, the EPA trace verdict and 0-60 per design, and the two Pareto fronts of the config's objectives.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from ..devices import use_host_devices
+from ..fileio import save_figure, write_atomic
+
+STEPS = (0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
+AUDIT_TERMS = ("crank_work", "engine_loss", "pump_loss", "pump_out", "pm_loss", "regen", "gear_loss", "tyre_slip",
+               "brake", "rolling", "aero", "line_loss", "start_loss", "heat_wall", "mismatch")
+
+
+def _runs(designs, cycle_dt, accel_dt, model=None, dynamic_dt=0.01):
+    """Per scenario (udds, hwfet, accel) the metrics of ``designs``; ``model`` None: the dynamic model at
+    ``dynamic_dt``."""
+    import hydrojax as hj
+    out = {}
+    for name, sc, dt in (("udds", hj.drive_cycle("udds"), cycle_dt), ("hwfet", hj.drive_cycle("hwfet"), cycle_dt),
+                         ("accel", hj.acceleration(), accel_dt)):
+        kw = dict(dt=dynamic_dt) if model is None else dict(dt=dt, model=model)
+        out[name], _ = hj.simulate(sc, designs, **kw)
+    out["combined"] = {"mpg_label": _combined(out["udds"]["mpg_label"], out["hwfet"]["mpg_label"])}
+    return out
+
+
+def _combined(u, h):
+    from ..metrics import combined
+    return np.asarray(combined(np.asarray(u), np.asarray(h)), float)
+
+
+def _pct(a, b):
+    return 100.0 * (np.asarray(a, float) / np.asarray(b, float) - 1.0)
+
+
+def step_study(design):
+    """Rows per step: the paper truck's label MPG (UDDS, HWFET, combined), 0-60 and audit residuals, with the error
+    against the 10 ms dynamic model."""
+    from ..models import QUASI_STATIC
+    ref = _runs([design], None, None)
+    rows = []
+    for dt in STEPS:
+        q = _runs([design], dt, dt, QUASI_STATIC)
+        row = dict(dt_s=dt)
+        for key, (scen, metric) in dict(udds=("udds", "mpg_label"), hwfet=("hwfet", "mpg_label"),
+                                        combined=("combined", "mpg_label"), t_0_60=("accel", "t_0_60_s")).items():
+            row[key] = float(q[scen][metric][0])
+            row[f"{key}_err_pct"] = float(_pct(q[scen][metric][0], ref[scen][metric][0]))
+        row["residual_pct"] = max(abs(float(q[s]["audit_residual_pct"][0])) for s in ("udds", "hwfet", "accel"))
+        rows.append(row)
+    refrow = {k: float(ref[s][m][0]) for k, (s, m) in dict(
+        udds=("udds", "mpg_label"), hwfet=("hwfet", "mpg_label"), combined=("combined", "mpg_label"),
+        t_0_60=("accel", "t_0_60_s")).items()}
+    return rows, refrow, ref
+
+
+def _sweep_designs(config, n):
+    from ..design import check_rules
+    from ..sweep.config import load_config, variations
+    from ..sweep.runner import build_design
+    cfg = load_config(config)
+    var = variations(cfg, 0, n)
+    designs = [build_design(cfg, v) for v in var]
+    ok = [j for j, m in enumerate(check_rules(designs)) if not m]
+    return cfg, [var[j] for j in ok], [designs[j] for j in ok]
+
+
+def agreement(dyn, qs):
+    """Per-design errors and their summary."""
+    mpg = _pct(qs["combined"]["mpg_label"], dyn["combined"]["mpg_label"])
+    t60 = _pct(qs["accel"]["t_0_60_s"], dyn["accel"]["t_0_60_s"])
+    verdict = ((np.asarray(qs["udds"]["trace_ok"]) == np.asarray(dyn["udds"]["trace_ok"]))
+               & (np.asarray(qs["hwfet"]["trace_ok"]) == np.asarray(dyn["hwfet"]["trace_ok"])))
+    fin = np.isfinite(mpg)
+    t_fin = np.isfinite(t60)
+    summary = dict(n=int(mpg.size), mpg_max_abs_pct=float(np.max(np.abs(mpg[fin]))),
+                   mpg_median_abs_pct=float(np.median(np.abs(mpg[fin]))),
+                   mpg_median_pct=float(np.median(mpg[fin])), mpg_p95_abs_pct=float(np.percentile(np.abs(mpg[fin]), 95)),
+                   mpg_within_1pct=float(np.mean(np.abs(mpg[fin]) <= 1.0)),
+                   verdict_identical=float(np.mean(verdict)),
+                   t60_max_abs_pct=float(np.max(np.abs(t60[t_fin]))) if t_fin.any() else float("nan"),
+                   t60_median_abs_pct=float(np.median(np.abs(t60[t_fin]))) if t_fin.any() else float("nan"),
+                   t60_within_2pct=float(np.mean(np.abs(t60[t_fin]) <= 2.0)) if t_fin.any() else float("nan"),
+                   t60_reached_identical=float(np.mean(t_fin == np.isfinite(np.asarray(dyn["accel"]["t_0_60_s"])))))
+    return mpg, t60, verdict, summary
+
+
+def fronts(cfg, dyn, qs, near=(0, 8, 32)):
+    """The config's Pareto front from each model's values, and how much of the dynamic front a screen recovers: the
+    quasi-static front plus its ``k`` nearest non-front designs (objective space, scaled by the front's range),
+    re-run dynamic (here: their dynamic values), then that set's own dynamic front."""
+    from ..sweep.pareto import distance_to_front, non_dominated
+
+    def table(res):
+        cols = []
+        for o in cfg.objectives:
+            scen, metric = o["metric"].split(".", 1)
+            cols.append(np.asarray(res[scen][metric], float))
+        feas = np.ones(cols[0].shape, bool)
+        for c in cfg.constraints:
+            scen, metric = c["metric"].split(".", 1)
+            v = np.asarray(res[scen][metric], float)
+            feas &= {"==": v == c["value"], ">=": v >= c["value"], "<=": v <= c["value"]}[c["op"]]
+        return np.stack(cols, axis=1), feas
+
+    senses = [o["sense"] for o in cfg.objectives]
+    vd, fd = table(dyn)
+    vq, fq = table(qs)
+    front_d = non_dominated(vd, senses, fd)
+    front_q = non_dominated(vq, senses, fq)
+    dist = np.array([distance_to_front(p, vq[front_q], senses) if not front_q[i] else 0.0
+                     for i, p in enumerate(vq)])
+    dist = np.where(fq, dist, np.inf)
+    out = dict(dynamic_front=int(front_d.sum()), quasi_static_front=int(front_q.sum()),
+               shared=int((front_d & front_q).sum()), screens=[])
+    order = np.argsort(np.where(front_q, np.inf, dist))
+    for k in near:
+        screened = front_q.copy()
+        screened[order[:k]] = True
+        sub = np.zeros_like(front_d)
+        idx = np.flatnonzero(screened)
+        sub[idx] = non_dominated(vd[idx], senses, fd[idx])
+        out["screens"].append(dict(neighbours=int(k), rerun=int(screened.sum()), recovered=int((sub & front_d).sum()),
+                                   share=float((sub & front_d).sum() / max(front_d.sum(), 1)),
+                                   false=int((sub & ~front_d).sum())))
+    return out, vd, vq, front_d, front_q
+
+
+def _plot_steps(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4))
+    dts = [r["dt_s"] for r in rows]
+    for key, label in (("udds", "UDDS label MPG"), ("hwfet", "HWFET label MPG"), ("combined", "combined label MPG"),
+                       ("t_0_60", "0-60 mph time")):
+        ax.plot(dts, [r[f"{key}_err_pct"] for r in rows], "o-", label=label)
+    ax.axhspan(-1, 1, color="0.9", zorder=0)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("quasi-static step (s)")
+    ax.set_ylabel("error against the 10 ms dynamic model (%)")
+    ax.set_title("paper truck: quasi-static model against step size")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_agreement(dyn, qs, mpg_err, vd, vq, front_d, front_q, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    a.scatter(dyn["combined"]["mpg_label"], mpg_err, s=8)
+    a.axhspan(-1, 1, color="0.9", zorder=0)
+    a.set_xlabel("combined label MPG, dynamic (10 ms)")
+    a.set_ylabel("quasi-static error (%)")
+    a.set_title("every design")
+    b.scatter(vd[:, 1], vd[:, 0], s=6, color="0.75", label="designs (dynamic)")
+    b.scatter(vd[front_d, 1], vd[front_d, 0], s=30, facecolors="none", edgecolors="C0", label="dynamic front")
+    b.scatter(vd[front_q, 1], vd[front_q, 0], s=10, color="C3", label="quasi-static front (dynamic values)")
+    b.set_xlabel("0-60 mph (s)")
+    b.set_ylabel("combined label MPG")
+    b.set_title("Pareto fronts")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def _md_table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summaries, fr, n_designs, wall):
+    from ..models.quasi_static import DT
+    L = ["# The quasi-static model against the dynamic one (`python -m hydrojax.reports.fidelity`)", "",
+         f"Command: `python -m hydrojax.reports.fidelity --config {args.config} --designs {args.designs}` "
+         f"({wall:.0f} s wall). Dynamic: the 10 ms model; quasi-static: `hydrojax.models.QUASI_STATIC` "
+         f"(docs/model.md section 25), default steps {DT['cycle']:g} s on cycles and {DT['acceleration']:g} s on "
+         f"acceleration runs. Both float32, in one process.", "",
+         "## Step size (the paper truck)", "",
+         f"Dynamic reference: UDDS {refrow['udds']:.3f}, HWFET {refrow['hwfet']:.3f}, combined {refrow['combined']:.3f}"
+         f" label MPG; 0-60 {refrow['t_0_60']:.2f} s.", "",
+         _md_table(["step (s)", "UDDS MPG", "err %", "HWFET MPG", "err %", "combined", "err %", "0-60 (s)", "err %",
+                    "max audit residual %"],
+                   [[f"{r['dt_s']:g}", f"{r['udds']:.3f}", f"{r['udds_err_pct']:+.2f}", f"{r['hwfet']:.3f}",
+                     f"{r['hwfet_err_pct']:+.2f}", f"{r['combined']:.3f}", f"{r['combined_err_pct']:+.2f}",
+                     f"{r['t_0_60']:.2f}", f"{r['t_0_60_err_pct']:+.2f}", f"{r['residual_pct']:.3f}"] for r in steps]),
+         "![MPG and 0-60 error against step](fidelity_step.png)", "",
+         "## Where the difference comes from (the paper truck, default steps)", "",
+         "Audit terms (kJ) of both models; the fuel difference is the crank work the engine delivers times its "
+         "efficiency, so the rows that differ are the mechanisms that move the answer.", ""]
+    rows = []
+    for term in AUDIT_TERMS:
+        k = f"audit_{term}_kj"
+        row = [term]
+        for c in ("udds", "hwfet"):
+            a, b = float(ref_paper[c][k][0]), float(qs_paper[c][k][0])
+            row += [f"{a:,.1f}", f"{b:,.1f}", f"{b - a:+,.1f}"]
+        rows.append(row)
+    for c_key, label in (("engine_on_s", "engine on (s)"), ("engine_starts", "engine starts"),
+                         ("fuel_kg_corrected", "fuel, charge-corrected (kg)")):
+        row = [label]
+        for c in ("udds", "hwfet"):
+            a, b = float(ref_paper[c][c_key][0]), float(qs_paper[c][c_key][0])
+            row += [f"{a:,.4g}", f"{b:,.4g}", f"{b - a:+,.3g}"]
+        rows.append(row)
+    L += [_md_table(["term", "UDDS dynamic", "quasi-static", "diff", "HWFET dynamic", "quasi-static", "diff"], rows)]
+    L += [f"## Agreement over the sweep ({n_designs} valid designs of `{args.config}`, its first {args.designs})", "",
+          _md_table(["cycle step (s)", "designs", "combined MPG: max abs err %", "median abs %", "median (signed) %",
+                     "p95 abs %", "within 1 %", "EPA trace verdict identical", "0-60 max abs err %", "0-60 median abs %",
+                     "0-60 within 2 %"],
+                    [[f"{dt:g}", s["n"], f"{s['mpg_max_abs_pct']:.2f}", f"{s['mpg_median_abs_pct']:.2f}",
+                      f"{s['mpg_median_pct']:+.2f}", f"{s['mpg_p95_abs_pct']:.2f}", f"{100 * s['mpg_within_1pct']:.1f} %",
+                      f"{100 * s['verdict_identical']:.1f} %", f"{s['t60_max_abs_pct']:.2f}",
+                      f"{s['t60_median_abs_pct']:.2f}", f"{100 * s['t60_within_2pct']:.1f} %"]
+                     for dt, s in summaries]),
+          f"Acceleration runs at {accel_dt:g} s in every row. Targets (#16): combined MPG within 1 % for every design "
+          "with the median within 0.3 %, the verdict identical for at least 99 %, 0-60 within 2 %.", "",
+          "## Pareto fronts (the config's objectives and constraints)", "",
+          f"Dynamic front {fr['dynamic_front']} designs, quasi-static front {fr['quasi_static_front']}, both "
+          f"{fr['shared']}. A screen re-runs the quasi-static front and its `k` nearest non-front designs dynamically "
+          "and takes the front of those dynamic values:", "",
+          _md_table(["k", "designs re-run", "dynamic front members recovered", "share", "false members"],
+                    [[s["neighbours"], s["rerun"], s["recovered"], f"{100 * s['share']:.1f} %", s["false"]]
+                     for s in fr["screens"]]),
+          "![agreement and fronts](fidelity_agreement.png)", ""]
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    from ..fileio import run_cli
+    use_host_devices()
+    return run_cli("hydrojax.reports.fidelity", _main, argv)
+
+
+def _main(argv) -> int:
+    from ..design import paper_design
+    from ..models import QUASI_STATIC
+    from ..models.quasi_static import DT
+    ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.fidelity", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="sweeps/paper.toml", help="sweep config whose designs are compared")
+    ap.add_argument("--designs", type=int, default=256, help="its first N designs (default 256)")
+    ap.add_argument("--out", default="reports", help="output folder (default reports)")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    os.makedirs(args.out, exist_ok=True)
+    print("step study of the paper truck ...", flush=True)
+    steps, refrow, ref_paper = step_study(paper_design())
+    qs_paper = _runs([paper_design()], DT["cycle"], DT["acceleration"], QUASI_STATIC)
+    _plot_steps(steps, os.path.join(args.out, "fidelity_step.png"))
+    cfg, _var, designs = _sweep_designs(args.config, args.designs)
+    print(f"{len(designs)} designs, dynamic ...", flush=True)
+    dyn = _runs(designs, None, None)
+    summaries = []
+    keep = None
+    for dt in sorted({DT["cycle"], 0.25}):
+        print(f"  quasi-static at {dt:g} s ...", flush=True)
+        qs = _runs(designs, dt, DT["acceleration"], QUASI_STATIC)
+        mpg_err, _t60, _v, s = agreement(dyn, qs)
+        summaries.append((dt, s))
+        if dt == DT["cycle"]:
+            keep = (qs, mpg_err)
+    qs, mpg_err = keep
+    fr, vd, vq, front_d, front_q = fronts(cfg, dyn, qs)
+    _plot_agreement(dyn, qs, mpg_err, vd, vq, front_d, front_q, os.path.join(args.out, "fidelity_agreement.png"))
+    wall = time.perf_counter() - t0
+    md = report(args, steps, refrow, ref_paper, qs_paper, DT["cycle"], DT["acceleration"], summaries, fr,
+                len(designs), wall)
+    write_atomic(os.path.join(args.out, "fidelity.md"), md)
+    write_atomic(os.path.join(args.out, "fidelity.json"), json.dumps(
+        dict(steps=steps, reference=refrow, agreement=[dict(cycle_dt=dt, **s) for dt, s in summaries], fronts=fr),
+        indent=2) + "\n")
+    print(f"written {args.out}/fidelity.md ({wall:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
