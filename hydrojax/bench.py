@@ -254,9 +254,10 @@ def run_batch(batch: int, scen, dt: float, device: str, repeats: int = 1,
     return rec, extra
 
 
-def breakdown(batch: int, scen, dt: float, steps: int) -> list[tuple[str, float, int]]:
+def breakdown(batch: int, scen, dt: float, steps: int, qs_dt=None) -> list[tuple[str, float, int]]:
     """(what, ns per design-step, devices used) for the vehicle step alone (``bench_vehicle.bench``: full 7-DOF and
-    straight-line, one device) and the bare truck step (one device, and sharded over every device)."""
+    straight-line, one device) and the bare truck step (one device, and sharded over every device); with ``qs_dt``
+    the quasi-static model's bare step too (sharded)."""
     rows_v, _ = bench_vehicle.bench(batch=batch, steps=steps, dtype=jnp.dtype(DTYPE).name, repeats=2)
     n_dev = len(jax.local_devices())
     designs = make_designs(batch)
@@ -264,6 +265,9 @@ def breakdown(batch: int, scen, dt: float, steps: int) -> list[tuple[str, float,
     out.append(("truck step alone (truck.step in a bare scan)", time_truck_step(designs, scen, dt, steps, False), 1))
     if n_dev > 1:
         out.append(("truck step alone, sharded", time_truck_step(designs, scen, dt, steps, True), n_dev))
+    if qs_dt is not None:
+        out.append((f"quasi-static truck step alone ({qs_dt:g} s per step), sharded",
+                    time_truck_step(designs, scen, qs_dt, steps, True, model=QUASI_STATIC), n_dev))
     return out
 
 
@@ -315,6 +319,7 @@ def report(records: list[dict], run: dict) -> str:
     executors = [r for r in records if r.get("bench") == "executors"]
     records = _simulate_records(records)
     here = [r for r in records if _key(r) in run["keys"]]
+    dynamic = [r for r in here if r["executor"] == "local" and r.get("fidelity", "dynamic") == "dynamic"]
     lines = [
         TITLE, "",
         f"Command: `{run['command']}`", "",
@@ -341,7 +346,7 @@ def report(records: list[dict], run: dict) -> str:
         "## Where the time goes", "",
     ]
     bd = run.get("breakdown")
-    whole = next((r for r in here if r["batch"] == run.get("breakdown_batch")), None)
+    whole = next((r for r in dynamic if r["batch"] == run.get("breakdown_batch")), None)
     if bd:
         lines += [f"Measured at batch {run['breakdown_batch']}, {run['breakdown_steps']} steps per scan (best of 2), "
                   f"{jnp.dtype(DTYPE).name}. `core-ns` = ns per design-step x devices used (the cost in core "
@@ -375,10 +380,10 @@ def report(records: list[dict], run: dict) -> str:
         lines += [" ".join(parts), ""] if parts else []
     else:
         lines += ["(breakdown not measured in this run)", ""]
-    if here:
-        best = max(here, key=lambda r: r["gflops"])
+    if dynamic:
+        best = max(dynamic, key=lambda r: r["gflops"])
         tr = run["extras"].get(best["batch"], {}).get("transcendentals", float("nan"))
-        txt = (f"Flop rate: the truck step is {best['flops_per_step']:.0f} XLA flops plus {tr:.0f} transcendentals "
+        txt = (f"Flop rate (dynamic model): the truck step is {best['flops_per_step']:.0f} XLA flops plus {tr:.0f} transcendentals "
                f"(exp, log, pow, tanh, ...: not in the flop count) per design-step; the best rate here is "
                f"{best['gflops']:.2f} GFLOP/s (batch {best['batch']})")
         if peak:
@@ -749,7 +754,8 @@ def _main(argv) -> int:
         bb = args.breakdown_batch or max(args.batches)
         bs = max(1, min(args.breakdown_steps, steps))
         print(f"  breakdown at batch {bb}, {bs} steps ...", flush=True)
-        run.update(breakdown=breakdown(bb, scen, args.dt, bs), breakdown_batch=bb, breakdown_steps=bs)
+        qs_dt = args.qs_dt if "quasi_static" in args.fidelity else None
+        run.update(breakdown=breakdown(bb, scen, args.dt, bs, qs_dt), breakdown_batch=bb, breakdown_steps=bs)
         for what, ns, nd in run["breakdown"]:
             print(f"    {what}: {ns:.1f} ns/design-step on {nd} device(s)", flush=True)
 

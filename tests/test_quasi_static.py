@@ -33,6 +33,7 @@ def qs_udds(designs, udds400):
     return m, TRACE_COUNT["n"] - before
 
 
+@pytest.mark.slow
 def test_audit_closes_and_the_trace_is_followed(qs_udds):
     m, _ = qs_udds
     assert np.all(m["flags"] == 0)
@@ -44,6 +45,7 @@ def test_audit_closes_and_the_trace_is_followed(qs_udds):
     assert np.all(m["audit_tyre_slip_kj"] > 0.0) and np.all(m["engine_starts"] >= 1)
 
 
+@pytest.mark.slow
 def test_one_compile_per_scenario_shape_and_a_missed_trace_is_flagged(designs, udds400, qs_udds):
     _, traces = qs_udds
     assert traces == 1

@@ -91,7 +91,11 @@ def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, d
     fire = on * (1.0 - crank)
     omega_des, torque_des, _, _ = eng.operating_point(e, p_cmd, t_pump_max, omega_max)
     w0 = es.omega                                           # after a start's spin-up to idle
-    w_fire = lag_step(w0, jnp.maximum(omega_des, e.omega_idle), e.tau_ref, dt, jnp.inf)
+    # on the reference, but no faster than the engine's own shaft torque can spin the shaft up (with the pump at
+    # zero displacement: a small engine pump at low pressure asks for high speeds the shaft reaches only slowly)
+    _, t_free = eng.shaft_torque(e, on, w0, torque_des * on, crank)
+    w_fire = jnp.minimum(lag_step(w0, jnp.maximum(omega_des, e.omega_idle), e.tau_ref, dt, jnp.inf),
+                         w0 + dt * jnp.maximum(t_free, 0.0) / e.j_eq)
     w_off = eng.speed_step(e, w0, -e.drag_off, 0.0, dt)
     w_pred = jnp.where(fire > 0.5, w_fire, jnp.where(on > 0.5, w0, w_off))
     w_mid = 0.5 * (w0 + w_pred)
@@ -150,23 +154,30 @@ def controls(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes,
                     engine=engine(pp, s, u, nodes, drive, v_mid, dt))
 
 
-def hydraulics(pp: hy.Prepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, wg: hy.Wheels, dt):
-    """``(wheels, engine, hp)``: the machines placed for the controls' torques at the pressures of ``nodes``, and the
-    HP node balance over the step."""
-    at_speed = s.replace(vehicle=s.vehicle.replace(vx=c.v_mid, omega=c.omega_w))
+def hydraulics(pp: hy.Prepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, wg: hy.Wheels, v_mid, omega_w,
+               dt):
+    """``(wheels, engine, hp, vehicle state, vehicle outputs)``: the machines placed for the controls' torques at the
+    pressures of ``nodes`` and the mid-step speeds ``v_mid``, ``omega_w``, the HP node balance, and the vehicle over
+    the step under those torques."""
+    at_speed = s.replace(vehicle=s.vehicle.replace(vx=v_mid, omega=omega_w))
     _, x_pm = hy._pm_command(pp, at_speed, c.cmd.t_wheel_pm, nodes.dp_w, c.cmd.engaged)
-    wheels = hy.machines_at(pp, x_pm * wg.driven, pp.vehicle.params.wheel.gear_ratio * c.omega_w, nodes, c.cmd, wg)
+    wheels = hy.machines_at(pp, x_pm * wg.driven, pp.vehicle.params.wheel.gear_ratio * omega_w, nodes, c.cmd, wg)
     ep = pump_at(pp, c.engine, nodes, dt)
-    return wheels, ep, hy.hp_balance(pp, s, nodes, c.cmd, wheels, ep, wg, dt)
+    hp = hy.hp_balance(pp, s, nodes, c.cmd, wheels, ep, wg, dt)
+    vs, steady = veh.vehicle_step_steady(pp.vehicle, s.vehicle, veh.StraightInputs(t_pm=wheels.t_pm,
+                                                                                    brake=c.cmd.friction),
+                                         omega_w, v_mid, dt)
+    return wheels, ep, hp, vs, steady
 
 
 def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
     """One quasi-static step of the straight truck: ``(new_state, StepEnergy, StepLog)``.
 
-    The controllers decide at the start-of-step pressures (as the dynamic model's sample them); the hydraulics run
-    twice (predictor-corrector): at the start pressures, predicting the vessels at the step's end, then at the
-    mid-step pressures with the line drops at the first flows, so the machines' port work matches the gas work to
-    second order in dt (at the start pressures alone the audit misses 0.4 % of the fuel energy on UDDS at 0.5 s)."""
+    The controllers decide at the start-of-step pressures (as the dynamic model's sample them); the hydraulics and
+    the vehicle run twice (predictor-corrector): at the start pressures and the driver's predicted speed, then at
+    the mid-step pressures, the line drops at the first flows and the speed the first pass achieved, so the machines'
+    port work matches the gas work to second order in dt (at the start pressures alone the audit misses 0.4 % of the
+    fuel energy on UDDS at 0.5 s) and the shaft powers match the body's."""
     if not groups.straight:
         raise ValueError("the quasi-static model runs the straight-line truck only (cycles, acceleration); "
                          "maneuvers need the dynamic model")
@@ -175,14 +186,15 @@ def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
                    driven=hy.has_pm(pp.design, groups, dtype))
     start = hy.hydraulic_nodes(pp, s)
     c = controls(pp, s, u, start, wg, dt)
-    wheels, ep, hp = hydraulics(pp, s, c, start, wg, dt)
+    wheels, ep, hp, vs, _ = hydraulics(pp, s, c, start, wg, c.v_mid, c.omega_w, dt)
     mid = lambda a, b: jax.tree_util.tree_map(lambda x, y: 0.5 * (x + y), a, b)
     nodes = hy.nodes_at(pp, mid(start.acc, hp.acc_out), mid(start.res, hp.res_out), start.lp_state, wheels.q_w,
                         ep.q_p)
-    wheels, ep, hp = hydraulics(pp, s, c, nodes, wg, dt)
-    vs, steady = veh.vehicle_step_steady(pp.vehicle, s.vehicle, veh.StraightInputs(t_pm=wheels.t_pm,
-                                                                                    brake=c.cmd.friction),
-                                         c.omega_w, c.v_mid, dt)
+    # the corrector also runs at the mid-step speed the predictor achieved (where the drive is limited, the torques
+    # the machines give fall short of the ideal capacity the driver's prediction assumed), the slip kept
+    v_mid = 0.5 * (s.vehicle.vx + vs.vx)
+    wheels, ep, hp, vs, steady = hydraulics(pp, s, c, nodes, wg, v_mid, c.omega_w + (v_mid - c.v_mid) /
+                                            pp.vehicle.params.tire.radius, dt)
     zero = jnp.zeros_like(s.vehicle.vx)
     motion = hy.Motion(vehicle=vs, out=steady.out, yaw=zero, vy=zero, x=vs.x, y=zero, mz_wheel=zero,
                        side_slip=zero, ay=zero)

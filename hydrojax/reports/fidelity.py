@@ -4,7 +4,7 @@ Usage: ``python -m hydrojax.reports.fidelity [--config sweeps/paper.toml] [--des
 Everything is simulated here, both models in one process: the paper truck at every step size (MPG and 0-60 against
 the 10 ms dynamic model, ``fidelity_step.png``), the audit terms of both on each cycle (which mechanism moves the
 answer), and the first ``--designs`` designs of the sweep config (its LHS around the paper design): combined-label
-MPG, the EPA trace verdict and 0-60 per design, and the two Pareto fronts of the config's objectives.
+MPG, the EPA trace verdict and 0-60 per design, and the two Pareto fronts of the config's objectives. Per design: ``fidelity_designs.csv``.
 """
 from __future__ import annotations
 
@@ -136,6 +136,22 @@ def fronts(cfg, dyn, qs, near=(0, 8, 32)):
                                    share=float((sub & front_d).sum() / max(front_d.sum(), 1)),
                                    false=int((sub & ~front_d).sum())))
     return out, vd, vq, front_d, front_q
+
+
+def _write_designs(path, variations, dyn, qs):
+    """Per design: its varied inputs, and each model's combined label MPG, 0-60, trace verdicts, engine starts."""
+    import pandas as pd
+    df = pd.DataFrame(variations)
+    for tag, res in (("dynamic", dyn), ("quasi_static", qs)):
+        df[f"combined.mpg_label.{tag}"] = res["combined"]["mpg_label"]
+        df[f"accel.t_0_60_s.{tag}"] = res["accel"]["t_0_60_s"]
+        for c in ("udds", "hwfet"):
+            df[f"{c}.mpg_label.{tag}"] = res[c]["mpg_label"]
+            df[f"{c}.trace_ok.{tag}"] = res[c]["trace_ok"]
+            df[f"{c}.engine_starts.{tag}"] = res[c]["engine_starts"]
+            df[f"{c}.trace_s_excused.{tag}"] = res[c]["trace_s_excused"]
+    df["combined_mpg_err_pct"] = _pct(df["combined.mpg_label.quasi_static"], df["combined.mpg_label.dynamic"])
+    write_atomic(path, df.to_csv(index=False))
 
 
 def _plot_steps(rows, path):
@@ -278,6 +294,7 @@ def _main(argv) -> int:
         if dt == DT["cycle"]:
             keep = (qs, mpg_err)
     qs, mpg_err = keep
+    _write_designs(os.path.join(args.out, "fidelity_designs.csv"), _var, dyn, qs)
     fr, vd, vq, front_d, front_q = fronts(cfg, dyn, qs)
     _plot_agreement(dyn, qs, mpg_err, vd, vq, front_d, front_q, os.path.join(args.out, "fidelity_agreement.png"))
     wall = time.perf_counter() - t0
