@@ -383,7 +383,8 @@ def report(records: list[dict], run: dict) -> str:
     if dynamic:
         best = max(dynamic, key=lambda r: r["gflops"])
         tr = run["extras"].get(best["batch"], {}).get("transcendentals", float("nan"))
-        txt = (f"Flop rate (dynamic model): the truck step is {best['flops_per_step']:.0f} XLA flops plus {tr:.0f} transcendentals "
+        txt = (f"Flop rate (dynamic model): the truck step is {best['flops_per_step']:.0f} XLA flops plus "
+               f"{tr:.0f} transcendentals "
                f"(exp, log, pow, tanh, ...: not in the flop count) per design-step; the best rate here is "
                f"{best['gflops']:.2f} GFLOP/s (batch {best['batch']})")
         if peak:
@@ -416,7 +417,8 @@ def fidelity_section(here: list[dict]) -> list[str]:
     else:
         lines += [f"FASTSim {fs.get('fastsim_version', '?')}, its own conventional car ({fs.get('vehicle', '?')}) on "
                   f"its bundled {fs['cycle'].upper()} at {fs['dt_s']:g} s steps, median of {fs.get('runs', '?')} runs "
-                  f"in this process, one thread: {fs['design_s_per_s']:,.0f} design-s/s.", ""]
+                  f"in a fresh Python process of this bench run (beside JAX's threads it measured 50x slower), one thread: "
+                  f"{fs['design_s_per_s']:,.0f} design-s/s.", ""]
     lines += ["| fidelity | dt (s) | batch | design-s/s | x FASTSim | x dynamic |", "|---|---|---|---|---|---|"]
     dyn = ours.get("dynamic")
     for name, r in ours.items():
@@ -606,7 +608,8 @@ def _parse_fidelities(s: str) -> tuple[str, ...]:
     names = tuple(x.strip() for x in s.split(",") if x.strip())
     bad = [x for x in names if x not in FIDELITIES]
     if bad or not names:
-        raise argparse.ArgumentTypeError(f"--fidelity {s!r}: expected a comma-separated list of {', '.join(FIDELITIES)}")
+        raise argparse.ArgumentTypeError(f"--fidelity {s!r}: expected a comma-separated list of "
+                                         f"{', '.join(FIDELITIES)}")
     return names
 
 
@@ -619,10 +622,24 @@ def _fastsim(cycle: str, runs: int) -> list[dict]:
     if cycle not in bench_fastsim.CYCLES:
         print(f"  FASTSim: no bundled cycle {cycle!r} (has {', '.join(bench_fastsim.CYCLES)}), skipped", flush=True)
         return []
-    rec = bench_fastsim.run(cycle, runs)
+    rec = _fastsim_child(cycle, runs)
     print(f"  FASTSim {rec['fastsim_version']} ({rec['vehicle']}), {runs} runs: median {rec['run_ms_median']:.1f} ms "
           f"-> {rec['design_s_per_s']:,.0f} design-s/s on one thread", flush=True)
     return [rec]
+
+
+def _fastsim_child(cycle: str, runs: int) -> dict:
+    """:func:`hydrojax.bench_fastsim.run` in a fresh Python of this bench run. In this process, after the JAX runs,
+    a FASTSim run measured 1.39 s against 27 ms alone (XLA's worker threads sharing the cores; not isolated
+    further), so FASTSim gets a process of its own, loaded from its file (the hydrojax package, and so JAX, is not
+    imported there)."""
+    import subprocess
+    code = ("import importlib.util, json, sys; spec = importlib.util.spec_from_file_location('bench_fastsim', "
+            "sys.argv[1]); m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); "
+            "print(json.dumps(m.run(sys.argv[2], int(sys.argv[3]))))")
+    out = subprocess.run([sys.executable, "-c", code, bench_fastsim.__file__, cycle, str(runs)], capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _parse_batches(s: str) -> list[int]:

@@ -48,7 +48,7 @@ def test_bench_tiny(tmp_path, capsys):
     assert qs[-1]["dt_s"] == bench.DEFAULT_DT_QS and tuple(qs[-1]) == bench.KEYS
     assert qs[-1]["design_s_per_s"] > 0.0
     md = (out / "bench.md").read_text()
-    assert "## Fidelities and FASTSim" in md and "| quasi_static | 0.5 | 2 |" in md
+    assert "## Fidelities and FASTSim" in md and f"| quasi_static | {bench.DEFAULT_DT_QS:g} | 2 |" in md
     with pytest.raises(SystemExit):
         bench.main(["--fidelity", "bogus", "--out-dir", str(out)])
 

@@ -38,9 +38,10 @@ from .base import Groups, TruckInputs
 
 __all__ = ["QuasiStaticModel", "QUASI_STATIC", "DT", "DEFAULT_DT_QS", "default_dt", "step"]
 
-# s, per scenario kind: the steps of the agreement evidence (reports/fidelity.md). Acceleration runs are short and
+# s, per scenario kind: the steps of the agreement evidence (reports/fidelity.md: over 256 sweep designs, 0.25 s keeps
+# 97 % of the combined label MPGs within 1 % of the dynamic model's, 0.5 s 85 %). Acceleration runs are short and
 # their launch (engine spin-up, pressure build-up) needs the finer step for 0-60 within 2 %.
-DT = {"cycle": 0.5, "acceleration": 0.1}
+DT = {"cycle": 0.25, "acceleration": 0.1}
 DEFAULT_DT_QS = DT["cycle"]
 
 

@@ -154,10 +154,15 @@ def _write_designs(path, variations, dyn, qs):
     write_atomic(path, df.to_csv(index=False))
 
 
-def _plot_steps(rows, path):
+def _pyplot():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
+
+
+def _plot_steps(rows, path):
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     dts = [r["dt_s"] for r in rows]
     for key, label in (("udds", "UDDS label MPG"), ("hwfet", "HWFET label MPG"), ("combined", "combined label MPG"),
@@ -176,9 +181,7 @@ def _plot_steps(rows, path):
 
 
 def _plot_agreement(dyn, qs, mpg_err, vd, vq, front_d, front_q, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
     a.scatter(dyn["combined"]["mpg_label"], mpg_err, s=8)
     a.axhspan(-1, 1, color="0.9", zorder=0)

@@ -44,8 +44,9 @@ def _config_hash(cfg) -> str:
 # `python -m hydrojax.bench --batches 1024` measured it on a 2-core CPU (reports/bench.md). A constant, not a read of
 # reports/bench.json: an installed package has no reports folder, and an estimate needs no file to go wrong.
 REFERENCE_RATE = 30400.0
-# A quasi-static design-step costs this many dynamic ones (bench, batch 1024, UDDS, one sitting: 1694 vs 1324 ns)
-QUASI_STATIC_STEP_COST = 1.3
+# A quasi-static design-step costs this many dynamic ones (bench, batch 1024, UDDS, one sitting: 1102 vs 1028 ns,
+# the quasi-static at 0.25 s)
+QUASI_STATIC_STEP_COST = 1.1
 
 
 def _estimate(cfg, n):

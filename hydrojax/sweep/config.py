@@ -43,7 +43,7 @@ Schema (README "Sweep configs" has an example)::
     dtype = "float32"
     color_by = "wheel_pm.displacement"
     fidelity = "dynamic"               # or "quasi_static": cycles and 0-60 on the quasi-static model at its own
-                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~40x faster
+                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~20x faster
 """
 from __future__ import annotations
 
