@@ -19,7 +19,7 @@ LAYERS = [
     ["design"],
     ["truck", "conventional", "models"],
     ["scenarios", "simulate", "handling", ""],          # "" is the package itself (hydrojax/__init__.py)
-    ["datagen", "reports", "sweep", "tune", "bench", "bench_vehicle"],
+    ["datagen", "reports", "sweep", "tune", "bench", "bench_vehicle", "bench_fastsim"],
 ]
 
 
