@@ -175,3 +175,14 @@ def test_large_front_agrees_with_blockwise_reference(k, shape):
     if shape == "sphere":
         assert want.sum() > 2000
     np.testing.assert_array_equal(non_dominated(v, senses), want)
+
+
+def test_screen_selection_is_the_front_and_its_nearest_eligible_rows():
+    from hydrojax.sweep.pareto import screen_selection
+    # maximise both; front = rows 0, 1; row 2 is next to the front, row 3 far, row 4 nearer but infeasible, row 5 NaN
+    v = np.array([[1.0, 0.0], [0.0, 1.0], [0.4, -0.1], [-3.0, -3.0], [0.9, -0.01], [np.nan, 0.9]])
+    feas = np.array([True, True, True, True, False, True])
+    np.testing.assert_array_equal(screen_selection(v, ["max", "max"], feas, 0), [1, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(screen_selection(v, ["max", "max"], feas, 1), [1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(screen_selection(v, ["max", "max"], feas, 10), [1, 1, 1, 1, 0, 0])
+    assert not screen_selection(v, ["max", "max"], np.zeros(6, bool), 3).any()     # no front, nothing to screen

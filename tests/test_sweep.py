@@ -1,5 +1,6 @@
 """The sweep command (issue #7): config errors, a small sweep end to end, resume after an interruption, a forced
 divergence, invalid designs, compile-once, show and dry-run. Short cycles (60 s excerpts) keep it fast."""
+import json
 import math
 import os
 
@@ -77,6 +78,8 @@ def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
     (("metric = \"udds60.fuel_kg\"", "metric = \"udds60.fuel\""), "unknown metric"),
     (("samples = 3", "samples = -3"), "variations.samples"),
     (("chunk = 4", "chunk = 4\nfidelity = \"fast\""), "run.fidelity"),
+    (("chunk = 4", "chunk = 4\nscreen_neighbours = 3"), "run.screen_neighbours is set but"),
+    (("chunk = 4", "chunk = 4\nfidelity = \"screen\"\nscreen_neighbours = -1"), "run.screen_neighbours = -1"),
 ])
 def test_config_errors_name_the_key_exit_2_and_write_nothing(tmp_path, cycles, capsys, edit, message):
     cfg = write_cfg(tmp_path, cycles, **{edit[0]: edit[1]})
@@ -284,3 +287,36 @@ def test_a_quasi_static_sweep_runs_its_cycles_on_that_model(tmp_path, cycles, cl
     both = df.merge(dyn, on="design_id", suffixes=("_qs", "_dyn"))
     err = both["udds60.fuel_kg_qs"] / both["udds60.fuel_kg_dyn"] - 1.0
     assert np.all(np.abs(err[both.kind_qs == "design"]) < 0.1), err
+
+
+@pytest.mark.slow
+def test_a_screen_sweep_reruns_the_quasi_static_front_dynamic(tmp_path, cycles, clean_run):
+    cfg = write_cfg(tmp_path, cycles, **{"chunk = 4": "chunk = 4\nfidelity = \"screen\"\nscreen_neighbours = 1"})
+    out = tmp_path / "screen"
+    assert main([cfg, "--out", str(out)]) == 0
+    df = pd.read_csv(out / "results.csv")
+    dyn = pd.read_csv(os.path.join(clean_run[1], "results.csv")).set_index("design_id")
+    designs = df[df.kind == "design"].set_index("design_id")
+    sel = json.loads((out / "screen_selection.json").read_text())
+    rerun = designs.fidelity == "dynamic"
+    assert sorted(designs.index[rerun]) == [f"d{i:05d}" for i in sel["index"]]
+    assert len(sel["quasi_static_front"]) + 1 == rerun.sum() < len(designs)     # the front and one neighbour
+    assert set(sel["quasi_static_front"]) <= set(designs.index[rerun])
+    # a re-run design's main columns are the dynamic model's (the dynamic sweep's values), its quasi-static ones kept
+    for m in ("udds60.fuel_kg", "hwfet60.mpg_label"):
+        np.testing.assert_allclose(designs.loc[rerun, m], dyn.loc[designs.index[rerun], m], rtol=1e-5)
+        assert not np.allclose(designs.loc[rerun, m], designs.loc[rerun, f"quasi_static.{m}"], rtol=1e-7, atol=0)
+        kept = designs.loc[~rerun]
+        np.testing.assert_array_equal(kept[m], kept[f"quasi_static.{m}"])
+    refs = df[df.kind != "design"]
+    assert (refs.fidelity == "dynamic").all() and refs["quasi_static.udds60.fuel_kg"].isna().all()
+    # the front only from dynamic values
+    assert df.pareto.any() and (df.fidelity[df.pareto] == "dynamic").all()
+    report = (out / "report.md").read_text()
+    assert "## Screening" in report and f"{int(rerun.sum())} in all" in report
+    # resume re-runs only a missing re-run chunk, with the same selection
+    os.remove(out / "rerun" / "chunk_00000.csv")
+    again, _ = run_sweep(load_config(cfg), str(out), progress=None)
+    assert json.loads((out / "screen_selection.json").read_text()) == sel
+    a = again[again.kind == "design"].set_index("design_id")
+    np.testing.assert_allclose(a["udds60.fuel_kg"], designs["udds60.fuel_kg"], rtol=0, atol=0)

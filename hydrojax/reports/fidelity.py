@@ -22,6 +22,8 @@ STEPS = (0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
 AUDIT_TERMS = ("crank_work", "engine_loss", "pump_loss", "pump_out", "pm_loss", "regen", "gear_loss", "tyre_slip",
                "brake", "rolling", "aero", "line_loss", "start_loss", "heat_wall", "mismatch")
 
+SWEEP_STEPS = (0.25, 0.5)      # cycle steps compared over the sweep designs (with the default): the choice's evidence
+
 
 def _runs(designs, cycle_dt, accel_dt, model=None, dynamic_dt=0.01):
     """Per scenario (udds, hwfet, accel) the metrics of ``designs``; ``model`` None: the dynamic model at
@@ -101,7 +103,7 @@ def fronts(cfg, dyn, qs, near=(0, 8, 32)):
     """The config's Pareto front from each model's values, and how much of the dynamic front a screen recovers: the
     quasi-static front plus its ``k`` nearest non-front designs (objective space, scaled by the front's range),
     re-run dynamic (here: their dynamic values), then that set's own dynamic front."""
-    from ..sweep.pareto import distance_to_front, non_dominated
+    from ..sweep.pareto import non_dominated, screen_selection
 
     def table(res):
         cols = []
@@ -120,15 +122,10 @@ def fronts(cfg, dyn, qs, near=(0, 8, 32)):
     vq, fq = table(qs)
     front_d = non_dominated(vd, senses, fd)
     front_q = non_dominated(vq, senses, fq)
-    dist = np.array([distance_to_front(p, vq[front_q], senses) if not front_q[i] else 0.0
-                     for i, p in enumerate(vq)])
-    dist = np.where(fq, dist, np.inf)
     out = dict(dynamic_front=int(front_d.sum()), quasi_static_front=int(front_q.sum()),
                shared=int((front_d & front_q).sum()), screens=[])
-    order = np.argsort(np.where(front_q, np.inf, dist))
-    for k in near:
-        screened = front_q.copy()
-        screened[order[:k]] = True
+    for k in near:                     # what a sweep's fidelity = "screen" re-runs, with screen_neighbours = k
+        screened = screen_selection(vq, senses, fq, k)
         sub = np.zeros_like(front_d)
         idx = np.flatnonzero(screened)
         sub[idx] = non_dominated(vd[idx], senses, fd[idx])
@@ -289,7 +286,7 @@ def _main(argv) -> int:
     dyn = _runs(designs, None, None)
     summaries = []
     keep = None
-    for dt in sorted({DT["cycle"], 0.25}):
+    for dt in sorted({DT["cycle"], *SWEEP_STEPS}):
         print(f"  quasi-static at {dt:g} s ...", flush=True)
         qs = _runs(designs, dt, DT["acceleration"], QUASI_STATIC)
         mpg_err, _t60, _v, s = agreement(dyn, qs)

@@ -49,19 +49,29 @@ REFERENCE_RATE = 30400.0
 QUASI_STATIC_STEP_COST = 1.1
 
 
+SCREEN_FRONT = 16            # the front size a screen's estimate assumes (the paper sweep's: 10 designs)
+
+
 def _estimate(cfg, n):
     """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`), the
-    quasi-static scenarios' at their longer steps (:data:`QUASI_STATIC_STEP_COST`). Returns (s, the overall
-    design-s/s it assumes)."""
+    quasi-static scenarios' at their longer steps (:data:`QUASI_STATIC_STEP_COST`); a screen adds its dynamic
+    re-runs (:data:`SCREEN_FRONT` plus ``run.screen_neighbours`` designs). Returns (s, the
+    overall design-s/s it assumes)."""
     import hydrojax as hj
     from ..models.quasi_static import DT
     scen = [(hj.drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
     scen += [(30.0, "acceleration")] if cfg.acceleration else []
     seconds = sum(s for s, _ in scen)
-    speedup = {k: (DT[k] / cfg.dt / QUASI_STATIC_STEP_COST if cfg.fidelity == "quasi_static" else 1.0) for k in DT}
-    cost = sum(s / (REFERENCE_RATE * speedup[kind]) for s, kind in scen)
-    chunks = -(-n // cfg.chunk)
-    return (chunks * cfg.chunk + 2) * cost + 15.0 * len(cfg.scenario_names), seconds / max(cost, 1e-12)
+    quasi = cfg.fidelity in ("quasi_static", "screen")
+    speedup = {k: (DT[k] / cfg.dt / QUASI_STATIC_STEP_COST if quasi else 1.0) for k in DT}
+    cost = sum(s / (REFERENCE_RATE * speedup[kind]) for s, kind in scen)        # wall s per design
+    padded = -(-n // cfg.chunk) * cfg.chunk
+    if cfg.fidelity == "screen":
+        padded_rerun = min(n, SCREEN_FRONT + cfg.screen_neighbours)       # re-runs pad to their own shape
+        sim = padded * cost + (padded_rerun + 2) * seconds / REFERENCE_RATE
+    else:
+        sim = (padded + 2) * cost
+    return sim + 15.0 * len(cfg.scenario_names), n * seconds / max(sim, 1e-12)
 
 
 def _require_a_valid_design(cfg, n):
@@ -218,8 +228,8 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
 
     import hydrojax as hj
     from .pareto import dominance_rank, non_dominated
+    from . import runner
     from .report import write_report
-    from .report import constraint_ok
     from .runner import config_json, dump_json, run_sweep
     os.makedirs(out, exist_ok=True)
     dump_json(os.path.join(out, "sweep_config.json"), config_json(cfg))
@@ -241,10 +251,10 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     elapsed = time.perf_counter() - t0
     designs = df["kind"] == "design"
     ok = (df["status"] == "ok").to_numpy()
-    feasible = ok & designs.to_numpy()
-    for c in cfg.constraints:          # the report's own check: a missing or NaN value fails
-        feasible &= constraint_ok(df, c)
-    vals = np.column_stack([df[o["metric"]].to_numpy(float) for o in cfg.objectives])
+    feasible = runner.feasible(cfg, df)
+    if cfg.fidelity == "screen":       # the front from dynamic values: the re-run designs only
+        feasible &= (df["fidelity"] == "dynamic").to_numpy()
+    vals = runner.objective_values(cfg, df)
     senses = [o["sense"] for o in cfg.objectives]
     front = non_dominated(vals, senses, feasible)
     df_out = df.copy()
@@ -254,7 +264,7 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     _write_atomic(os.path.join(out, "results.csv"), df_out.to_csv(index=False))
     _write_atomic(os.path.join(out, "pareto.csv"), df_out[front].to_csv(index=False))
     report_cfg = dict(name=cfg.name, objectives=cfg.objectives, constraints=cfg.constraints, varied=cfg.varied,
-                      color_by=cfg.color_by)
+                      color_by=cfg.color_by, fidelity=cfg.fidelity, screen_neighbours=cfg.screen_neighbours)
     files = write_report(out, df, report_cfg, front)
     sim_seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
     from ..fileio import versions as package_versions

@@ -43,7 +43,10 @@ Schema (README "Sweep configs" has an example)::
     dtype = "float32"
     color_by = "wheel_pm.displacement"
     fidelity = "dynamic"               # or "quasi_static": cycles and 0-60 on the quasi-static model at its own
-                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~20x faster
+                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~20x faster;
+                                       # or "screen": every design quasi-static, then the quasi-static front and
+                                       # its screen_neighbours nearest designs re-run dynamic (the front from those)
+    screen_neighbours = 32             # "screen": designs re-run beside the quasi-static front
 """
 from __future__ import annotations
 
@@ -63,8 +66,8 @@ TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objec
             "tune"}
 VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
 SCEN_KEYS = {"cycles", "acceleration", "handling"}
-RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity"}
-FIDELITIES = ("dynamic", "quasi_static")
+RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity", "screen_neighbours"}
+FIDELITIES = ("dynamic", "quasi_static", "screen")
 DATA_KEYS = {"engine_map", "engine_wot"}
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
@@ -93,6 +96,7 @@ class SweepConfig:
     dtype: str = "float32"
     color_by: str | None = None
     fidelity: str = "dynamic"          # the model of the cycles and acceleration runs (handling: always dynamic)
+    screen_neighbours: int = 32        # "screen": non-front designs re-run beside the quasi-static front
     raw: dict = field(default_factory=dict)
 
     @property
@@ -250,6 +254,11 @@ def load_config(path: str) -> SweepConfig:
     fidelity = run.get("fidelity", "dynamic")
     if fidelity not in FIDELITIES:
         _fail(f"run.fidelity = {fidelity!r}: expected one of {', '.join(FIDELITIES)}")
+    neighbours = run.get("screen_neighbours", 32)
+    if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 0:
+        _fail(f"run.screen_neighbours = {neighbours!r}: expected a non-negative integer")
+    if "screen_neighbours" in run and fidelity != "screen":
+        _fail(f"run.screen_neighbours is set but run.fidelity = {fidelity!r}: it only applies to \"screen\"")
     color_by = run.get("color_by")
     varied = list(ranges) + list(grid) + list(choices)
     if color_by is not None and color_by not in varied:
@@ -274,7 +283,7 @@ def load_config(path: str) -> SweepConfig:
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
                      handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
-                     raw=cfg)
+                     screen_neighbours=neighbours, raw=cfg)
     return sc
 
 

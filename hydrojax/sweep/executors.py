@@ -15,7 +15,7 @@ import time
 import uuid
 
 from ..devices import DEVICE_FLAG
-from .runner import REFERENCES, _local, task_rows
+from .runner import REFERENCES, _local, is_rerun, task_rows
 
 __all__ = ["ExecutorError", "LocalExecutor", "DaskExecutor", "connect", "parse_scheduler", "worker_env", "run_task",
            "compilation_cache", "CONNECT_TIMEOUT_S"]
@@ -89,7 +89,9 @@ def _worker_facts() -> dict:
 
 
 def _task_name(task) -> str:
-    return "references" if task == REFERENCES else f"chunk {int(task)}"
+    if task == REFERENCES:
+        return "references"
+    return f"re-run {int(task[1])}" if is_rerun(task) else f"chunk {int(task)}"
 
 
 class DaskExecutor:

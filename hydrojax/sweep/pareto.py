@@ -224,3 +224,18 @@ def distance_to_front(point, front_values, senses: Sequence[str], scale=None) ->
         raise ValueError(f"scale has {s.size} entries for {p.size} objectives")
     s = np.where(np.isfinite(s) & (s > 0), s, 1.0)
     return float(np.sqrt(np.min(np.sum(((f - p) / s) ** 2, axis=1))))
+
+
+def screen_selection(values, senses: Sequence[str], feasible=None, neighbours: int = 0) -> np.ndarray:
+    """Boolean ``(n,)`` mask of what a screen re-runs at full fidelity: the front of ``values`` plus its
+    ``neighbours`` nearest eligible rows off the front (:func:`distance_to_front`, objectives divided by the front's
+    range; ties by row order). Rows that cannot be on the front (ineligible) are never picked."""
+    front = non_dominated(values, senses, feasible)
+    chosen = front.copy()
+    if neighbours > 0 and front.any():
+        v = np.asarray(values, dtype=float)
+        eligible = _eligible(_as_min(v, senses), feasible) & ~front
+        rows = np.flatnonzero(eligible)
+        dist = np.array([distance_to_front(v[i], v[front], senses) for i in rows])
+        chosen[rows[np.argsort(dist, kind="stable")[:neighbours]]] = True
+    return chosen

@@ -110,7 +110,11 @@ class _Sweep:
         self.meets_all = np.logical_and.reduce(self.meets) if self.meets else np.ones(len(df), dtype=bool)
         self.values = np.column_stack([_numeric(df[m]) for m in self.metrics])
         self.finite = np.all(np.isfinite(self.values), axis=1)
-        self.feasible = self.is_design & self.ok & self.meets_all & self.finite
+        # a screen sweep (run.fidelity = "screen"): only the designs re-run dynamic may be on the front
+        self.screen = config.get("fidelity") == "screen" and "fidelity" in df
+        self.full = (df["fidelity"].astype(str) == "dynamic").to_numpy() if self.screen else np.ones(len(df), bool)
+        self.feasible = self.is_design & self.ok & self.meets_all & self.finite & self.full
+        self.neighbours = config.get("screen_neighbours")
         if pareto_mask is None:
             front = non_dominated(self.values, self.senses, self.feasible)
         else:
@@ -198,7 +202,11 @@ def _pareto_figure(out_dir, sw: _Sweep) -> str:
     if bad.any():
         ax.scatter(xv[bad], yv[bad], s=size, c="0.75", alpha=0.35, lw=0, rasterized=True,
                    label=f"status not ok ({int((sw.is_design & ~sw.ok).sum())} designs)")
-    good = np.flatnonzero(sw.is_design & sw.ok & drawable)
+    out = sw.is_design & sw.ok & drawable & ~sw.full
+    if out.any():
+        ax.scatter(xv[out], yv[out], s=size, c="0.6", alpha=0.3, lw=0, rasterized=True,
+                   label=f"screened out: quasi-static values ({int(out.sum())} designs)")
+    good = np.flatnonzero(sw.is_design & sw.ok & drawable & sw.full)
     groups, kind = _color_groups(sw, good)
     vio = ~sw.meets_all
     for label, rows, color in groups:
@@ -342,6 +350,48 @@ def _status_section(sw: _Sweep):
             r = _fmt(sw.df["reason"].iloc[i]) if "reason" in sw.df else "n/a"
             lines.append(f"- The {label} (`{sw.ids[i]}`), a reference outside the counts: status {sw.status[i]}"
                          + (f" ({r})." if sw.status[i] != "ok" and r != "n/a" else "."))
+    return lines
+
+
+def _screen_section(sw: _Sweep):
+    """A screen sweep: what was re-run, where the dynamic front came from, and how far the quasi-static values of
+    the re-run designs were from their dynamic ones (the sweep's own agreement check)."""
+    if not sw.screen:
+        return []
+    df = sw.df
+    qs_cols = {c[len("quasi_static."):]: c for c in df.columns if c.startswith("quasi_static.")}
+    qdf = df.assign(**{c: df[q] for c, q in qs_cols.items()})          # every design at its quasi-static values
+    q_vals = np.column_stack([_numeric(qdf[m]) for m in sw.metrics])
+    q_ok = (qdf["status"].astype(str) == "ok").to_numpy()
+    q_feas = sw.is_design & q_ok & np.logical_and.reduce([constraint_ok(qdf, c) for c in sw.constraints] +
+                                                          [np.all(np.isfinite(q_vals), axis=1)])
+    q_front = non_dominated(q_vals, sw.senses, q_feas)
+    rerun = sw.is_design & sw.full
+    n, r = int(sw.is_design.sum()), int(rerun.sum())
+    lines = ["## Screening (`run.fidelity = \"screen\"`)", "",
+             f"All {n} designs ran the cycles and 0-60 on the quasi-static model (`hydrojax.models.quasi_static`, "
+             f"docs/model.md section 25); its front ({int(q_front.sum())} designs) and its "
+             f"{sw.neighbours} nearest feasible designs, {r} in all, were re-run on the dynamic model, and the "
+             f"front in this report is drawn from their dynamic values. `results.csv` holds both: each row's main "
+             f"columns from the model its `fidelity` names, its quasi-static values in `quasi_static.<column>`.", ""]
+    if sw.front.any():
+        from_q = int((sw.front & q_front).sum())
+        lines += [f"Of the {int(sw.front.sum())} designs on the dynamic front, {from_q} were on the quasi-static "
+                  f"front and {int(sw.front.sum()) - from_q} came from its neighbours.", ""]
+    lines += ["Quasi-static against dynamic on the re-run designs (both ran them):", "",
+              "| quantity | designs | quasi-static - dynamic: median | largest | largest at |", "|---|---|---|---|---|"]
+    for m, qv in zip(sw.metrics, q_vals.T):
+        dv = _numeric(df[m])
+        both = rerun & np.isfinite(qv) & np.isfinite(dv) & (dv != 0)
+        if both.any():
+            rel = 100.0 * (qv[both] / dv[both] - 1.0)
+            j = int(np.argmax(np.abs(rel)))
+            lines.append(f"| `{m}` | {int(both.sum())} | {np.median(rel):+.2f} % | {rel[j]:+.2f} % | "
+                         f"`{sw.ids[np.flatnonzero(both)[j]]}` |")
+    changed = rerun & (qdf["status"].astype(str).to_numpy() != sw.status)
+    lines += ["", f"Status changed by the re-run: {int(changed.sum())} of {r}. A design the quasi-static model places "
+              f"outside the front and its {sw.neighbours} nearest neighbours is never re-run; `reports/fidelity.md` measures how much of the "
+              f"dynamic front such a screen recovers.", ""]
     return lines
 
 
@@ -495,12 +545,15 @@ def render_md(sw: _Sweep, figures: list[str]) -> str:
              f"met, every objective finite (SPEC §9).", ""]
     if sw.missing_varied:
         lines += [f"Varied inputs missing from the results: {', '.join(sw.missing_varied)}.", ""]
-    lines += _status_section(sw) + [""] + _objectives_section(sw) + [""] + _front_section(sw) + [""]
+    lines += _status_section(sw) + [""] + _screen_section(sw) + _objectives_section(sw) + [""]
+    lines += _front_section(sw) + [""]
     lines += _reference_section(sw) + [""] + _stock_section(sw) + [""] + _where_section(sw) + ["", "## Figures", ""]
     captions = {"pareto.png": "Pareto front: ok designs coloured by "
                 + (f"`{sw.color_by}`" if sw.color_by else "one colour")
                 + "; crosses violate a constraint, grey points did not run ok (designs without a value are not "
-                  "drawn); the front is circled in red, the references are the star (paper) and the square "
+                  "drawn)" + ("; light grey: designs the screen did not re-run, at their quasi-static values"
+                              if sw.screen else "")
+                + "; the front is circled in red, the references are the star (paper) and the square "
                   "(conventional).",
                 "effects.png": "Each objective against each varied input (ok designs; categorical inputs jittered); "
                                "the front circled in red, the paper design's value dashed."}

@@ -19,13 +19,17 @@ import pandas as pd
 
 from ..devices import use_host_devices
 from ..fileio import write_atomic as _write_atomic
-from .config import CATEGORICAL, SweepConfig, variations
+from .config import CATEGORICAL, METRIC_SCENARIOS, SweepConfig, variations
 
-__all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "REFERENCES", "reference_rows", "task_rows",
-           "spec_text", "pending"]
+__all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "REFERENCES", "RERUN_DIR", "SELECTION",
+           "reference_rows", "task_rows", "task_fidelity", "spec_text", "pending", "rerun_tasks", "feasible",
+           "screen_columns"]
 
 CHUNK_DIR = "chunks"
 REFERENCES = "references"                 # the task of the paper design and the conventional truck
+RERUN_DIR = "rerun"                       # fidelity "screen": the dynamic re-runs of the screened designs ...
+SELECTION = "screen_selection.json"       # ... and which designs they are (written once, before the first re-run)
+RERUN = "rerun"                           # a re-run task: (RERUN, k, design indices, padded shape)
 STATUS = ("ok", "could not follow", "diverged", "out of bounds", "invalid")
 
 
@@ -90,19 +94,31 @@ def _handling(cfg, designs):
     return handling.summarize(designs, dt=cfg.dt, driver=cfg.handling)
 
 
-def _model(cfg, scenario, designs) -> dict:
-    """``simulate``'s model and step for a scenario of the sweep: the quasi-static model at its own step where the
-    config asks for it and the design is a hybrid (the conventional reference has no quasi-static model), else the
-    dynamic one at ``run.dt``."""
+def is_rerun(task) -> bool:
+    return isinstance(task, tuple) and task[0] == RERUN
+
+
+def task_fidelity(cfg, task) -> str:
+    """The model of a task's cycles and 0-60 runs: a screen sweep runs its chunks quasi-static, its references and
+    re-runs dynamic (the front is drawn from dynamic values); other sweeps run everything at ``run.fidelity``."""
+    if cfg.fidelity == "screen":
+        return "dynamic" if task == REFERENCES or is_rerun(task) else "quasi_static"
+    return cfg.fidelity
+
+
+def _model(cfg, scenario, designs, fidelity) -> dict:
+    """``simulate``'s model and step for a scenario of the sweep: the quasi-static model at its own step for a
+    quasi-static task on a hybrid (the conventional reference has no quasi-static model), else the dynamic one at
+    ``run.dt``."""
     from ..design import Design
     from ..models import QUASI_STATIC
     from ..models.quasi_static import default_dt
-    if cfg.fidelity == "quasi_static" and isinstance(designs[0], Design):
+    if fidelity == "quasi_static" and isinstance(designs[0], Design):
         return dict(dt=default_dt(scenario), model=QUASI_STATIC)
     return dict(dt=cfg.dt)
 
 
-def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
+def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios, fidelity):
     """Simulate a list of designs (all valid) on every scenario; one row per design."""
     import jax.numpy as jnp
 
@@ -110,12 +126,13 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios):
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     per_scen = {}
     for name, sc in scenarios:
-        per_scen[name], _ = hj.simulate(sc, designs, dtype=dtype, **_model(cfg, sc, designs))
+        per_scen[name], _ = hj.simulate(sc, designs, dtype=dtype, **_model(cfg, sc, designs, fidelity))
     if cfg.handling:
         per_scen["handling"] = _handling(cfg, designs)
+    ran = "quasi_static" if "model" in _model(cfg, scenarios[0][1], designs, fidelity) else "dynamic"
     rows = []
     for i, (did, kind, var) in enumerate(zip(ids, kinds, variations)):
-        row = {"design_id": did, "kind": kind}
+        row = {"design_id": did, "kind": kind, "fidelity": ran}
         row.update({k: var.get(k, "") for k in cfg.varied})
         row["mass_kg"] = float(designs[i].vehicle.chassis.mass)       # the test mass it ran at (derived or set)
         if cfg.handling:                                                # ... and the maneuvers' (FMVSS 126 load)
@@ -138,10 +155,11 @@ def reference_rows(cfg: SweepConfig):
     from ..conventional import conventional_design
     import hydrojax as hj
     scen = _scenarios(cfg)
+    fid = task_fidelity(cfg, REFERENCES)
     p = hj.paper_design()
     own = {k: (CATEGORICAL[k][0] if k in CATEGORICAL else float(p.get(k))) for k in cfg.varied}   # its own inputs
-    paper = _simulate_rows(cfg, [p], ["paper"], ["paper"], [own], scen)
-    conv = _simulate_rows(cfg, [conventional_design()], ["conventional"], ["conventional"], [{}], scen)
+    paper = _simulate_rows(cfg, [p], ["paper"], ["paper"], [own], scen, fid)
+    conv = _simulate_rows(cfg, [conventional_design()], ["conventional"], ["conventional"], [{}], scen, fid)
     return paper + conv
 
 
@@ -164,9 +182,10 @@ def n_chunks(cfg: SweepConfig, n: int) -> int:
 
 
 def task_rows(spec: str, task, designs_override=None) -> list[dict]:
-    """The rows of one task of a sweep: ``REFERENCES`` (the paper design and the conventional truck) or chunk ``k``
-    (designs ``k*chunk`` ... , invalid ones marked, the rest simulated padded to the static chunk shape). A function
-    of the config spec and the task only, so every executor runs the same thing and resume can skip any task.
+    """The rows of one task of a sweep: ``REFERENCES`` (the paper design and the conventional truck), chunk ``k``
+    (designs ``k*chunk`` ... , invalid ones marked, the rest simulated padded to the static chunk shape) or a screen
+    sweep's re-run ``(RERUN, k, indices, shape)`` (those designs, dynamic, padded to ``shape``). A function of the config
+    spec and the task only, so every executor runs the same thing and resume can skip any task.
 
     JAX's x64 mode is set from the config's dtype for the task: float64 needs it (without it JAX silently truncates
     to float32), and a float32 run gives the same numbers whatever the calling process chose."""
@@ -181,13 +200,17 @@ def _task_rows(spec, task, designs_override):
     cfg, scenarios = _context(spec)
     if task == REFERENCES:
         return reference_rows(cfg)
-    k, n = int(task), cfg.count()
-    lo, hi = k * cfg.chunk, min((k + 1) * cfg.chunk, n)
-    ids = [f"d{i:05d}" for i in range(lo, hi)]
-    var = variations(cfg, lo, hi)
+    if is_rerun(task):
+        index = list(task[2])
+        var = [variations(cfg, i, i + 1)[0] for i in index]
+    else:
+        k = int(task)
+        index = list(range(k * cfg.chunk, min((k + 1) * cfg.chunk, cfg.count())))
+        var = variations(cfg, index[0], index[-1] + 1)
+    ids = [design_id(i) for i in index]
     designs = [build_design(cfg, v) for v in var]
     if designs_override is not None:
-        designs = [designs_override(lo + j, d) for j, d in enumerate(designs)]
+        designs = [designs_override(i, d) for i, d in zip(index, designs)]
     msgs = check_rules(designs)
     valid = [j for j, m in enumerate(msgs) if not m]
     rows = [None] * len(designs)
@@ -201,10 +224,12 @@ def _task_rows(spec, task, designs_override):
     if valid:
         filler = designs[valid[0]]
         sim_designs = [designs[j] if j in set(valid) else filler for j in range(len(designs))]
-        sim_designs += [filler] * (cfg.chunk - len(sim_designs))        # padded to the static chunk shape
-        sim_ids = ids + ["pad"] * (cfg.chunk - len(ids))
-        sim_var = var + [{}] * (cfg.chunk - len(var))
-        sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * cfg.chunk, sim_var, scenarios)
+        shape = task[3] if is_rerun(task) else cfg.chunk
+        sim_designs += [filler] * (shape - len(sim_designs))            # padded to the task's static shape
+        sim_ids = ids + ["pad"] * (shape - len(ids))
+        sim_var = var + [{}] * (shape - len(var))
+        sim_rows = _simulate_rows(cfg, sim_designs, sim_ids, ["design"] * shape, sim_var, scenarios,
+                                  task_fidelity(cfg, task))
         for j in valid:
             rows[j] = {**sim_rows[j], **tuned.get(j, {})}
     return rows
@@ -227,14 +252,67 @@ def _tune(cfg, designs, valid):
     return out, extra
 
 
+def design_id(index: int) -> str:
+    return f"d{index:05d}"
+
+
 def task_path(out_dir: str, task) -> str:
-    return os.path.join(out_dir, "references.csv") if task == REFERENCES else _chunk_path(out_dir, int(task))
+    if task == REFERENCES:
+        return os.path.join(out_dir, "references.csv")
+    if is_rerun(task):
+        return os.path.join(out_dir, RERUN_DIR, f"chunk_{int(task[1]):05d}.csv")
+    return _chunk_path(out_dir, int(task))
 
 
 def pending(cfg: SweepConfig, out_dir: str) -> list:
-    """The tasks whose file is missing (resume = skip the rest), references first."""
-    tasks = [REFERENCES] + list(range(n_chunks(cfg, cfg.count())))
+    """The tasks whose file is missing (resume = skip the rest), references first; a screen sweep's re-runs once
+    its selection is written."""
+    tasks = [REFERENCES] + list(range(n_chunks(cfg, cfg.count()))) + rerun_tasks(cfg, out_dir)
     return [t for t in tasks if not os.path.exists(task_path(out_dir, t))]
+
+
+def rerun_tasks(cfg: SweepConfig, out_dir: str) -> list:
+    """A screen sweep's re-run tasks from its written selection ([] before it exists): ``(RERUN, k, indices, shape)``,
+    the selection in equal groups of at most ``run.chunk``, each padded to the one ``shape`` (a single compile per
+    scenario, no more padding than a group needs: the chunk shape was compiled for the other model)."""
+    from ..fileio import read_json
+    sel = read_json(os.path.join(out_dir, SELECTION)) if cfg.fidelity == "screen" else None
+    index = [int(i) for i in sel["index"]] if isinstance(sel, dict) else []
+    if not index:
+        return []
+    groups = math.ceil(len(index) / cfg.chunk)
+    shape = math.ceil(len(index) / groups)
+    return [(RERUN, k, tuple(index[k * shape:(k + 1) * shape]), shape) for k in range(groups)]
+
+
+def feasible(cfg: SweepConfig, df: pd.DataFrame) -> np.ndarray:
+    """Rows that may be on the front: designs of status ok meeting every constraint (a missing or NaN value fails)."""
+    from .report import constraint_ok
+    ok = (df["kind"] == "design").to_numpy() & (df["status"] == "ok").to_numpy()
+    for c in cfg.constraints:
+        ok &= constraint_ok(df, c)
+    return ok
+
+
+def objective_values(cfg: SweepConfig, df: pd.DataFrame) -> np.ndarray:
+    return np.column_stack([pd.to_numeric(df[o["metric"]], errors="coerce").to_numpy(float) for o in cfg.objectives])
+
+
+def _select_screen(cfg: SweepConfig, out_dir: str):
+    """Write a screen sweep's selection (once every chunk is in): the quasi-static front of the config's objectives
+    and constraints and its ``run.screen_neighbours`` nearest feasible designs (``pareto.screen_selection``)."""
+    from .pareto import screen_selection
+    df = assemble(out_dir, cfg)
+    senses = [o["sense"] for o in cfg.objectives]
+    feas = feasible(cfg, df)
+    vals = objective_values(cfg, df)
+    chosen = screen_selection(vals, senses, feas, cfg.screen_neighbours)
+    front = screen_selection(vals, senses, feas, 0)
+    index = sorted(int(str(i)[1:]) for i in df.loc[chosen, "design_id"])
+    dump_json(os.path.join(out_dir, SELECTION), dict(
+        index=index, quasi_static_front=sorted(df.loc[front, "design_id"].astype(str)),
+        neighbours=cfg.screen_neighbours, rule="the quasi-static front and its screen_neighbours nearest feasible "
+        "designs (objectives divided by the front's range), re-run dynamic"))
 
 
 def _local(spec, tasks, designs_override):
@@ -267,45 +345,92 @@ def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_overr
     t0 = time.perf_counter()
     spec = spec_text(cfg)
     todo = pending(cfg, out_dir)
-    chunks = [t for t in todo if t != REFERENCES]
+    chunks = [t for t in todo if t != REFERENCES and not is_rerun(t)]
     total_chunks = n_chunks(cfg, n)
     done_designs = n - sum(min(cfg.chunk, n - k * cfg.chunk) for k in chunks)
     where = "" if executor is None or executor.workers is None else f" on {executor.workers} worker(s)"
-    results = _local(spec, todo, designs_override) if executor is None else executor.map(spec, todo, designs_override)
-    t_run = time.perf_counter()
-    simulated, finished, written = 0, 0, set()
-    with contextlib.closing(results):                 # an interrupt cancels what is still in flight
-        for task, rows in results:
-            if task in written:                       # never twice, whatever an executor delivers
-                continue
-            _write_atomic(task_path(out_dir, task), pd.DataFrame(rows).to_csv(index=False))
-            written.add(task)
-            if task == REFERENCES:
-                t_run = time.perf_counter()           # the rate counts design chunks only
-                continue
-            simulated += sum(r["status"] != "invalid" for r in rows)
-            done_designs += len(rows)
-            finished += 1
-            if progress is not None:
-                _progress(done_designs, n, t_run, finished, len(chunks), progress, where)
-            assemble(out_dir)
+    state = dict(simulated=0, finished=0, t_run=time.perf_counter(), done=done_designs, written=set())
+
+    def run(tasks, count):
+        results = _local(spec, tasks, designs_override) if executor is None else executor.map(spec, tasks,
+                                                                                                designs_override)
+        with contextlib.closing(results):                 # an interrupt cancels what is still in flight
+            for task, rows in results:
+                if task in state["written"]:              # never twice, whatever an executor delivers
+                    continue
+                _write_atomic(task_path(out_dir, task), pd.DataFrame(rows).to_csv(index=False))
+                state["written"].add(task)
+                if task == REFERENCES:
+                    state["t_run"] = time.perf_counter()  # the rate counts design chunks only
+                    continue
+                state["simulated"] += sum(r["status"] != "invalid" for r in rows)
+                state["finished"] += 1
+                if count:
+                    state["done"] += len(rows)
+                    if progress is not None:
+                        _progress(state["done"], n, state["t_run"], state["finished"], len(chunks), progress, where)
+                assemble(out_dir, cfg)
+
+    run(todo, count=True)
     if progress is not None and chunks:
         progress.write("\n")
-    return assemble(out_dir), dict(elapsed_s=time.perf_counter() - t0, simulated=simulated, chunks=total_chunks)
+    if cfg.fidelity == "screen":
+        if not os.path.exists(os.path.join(out_dir, SELECTION)):
+            _select_screen(cfg, out_dir)
+        reruns = [t for t in rerun_tasks(cfg, out_dir) if not os.path.exists(task_path(out_dir, t))]
+        if reruns and progress is not None:
+            progress.write(f"screen: re-running {sum(len(t[2]) for t in reruns)} designs dynamic "
+                           f"({len(reruns)} chunk(s))\n")
+            progress.flush()
+        run(reruns, count=False)
+    return assemble(out_dir, cfg), dict(elapsed_s=time.perf_counter() - t0, simulated=state["simulated"],
+                                        chunks=total_chunks)
 
 
-def assemble(out_dir: str) -> pd.DataFrame:
-    """results.csv from the finished chunk files (designs) and the references, written atomically."""
+def assemble(out_dir: str, cfg: SweepConfig | None = None) -> pd.DataFrame:
+    """results.csv from the finished chunk files (designs) and the references, written atomically; in a screen
+    sweep the re-runs merged in (:func:`_merge_reruns`)."""
     parts = [pd.read_csv(os.path.join(out_dir, "references.csv"))] if os.path.exists(
         os.path.join(out_dir, "references.csv")) else []
-    chunk_dir = os.path.join(out_dir, CHUNK_DIR)
-    for name in sorted(os.listdir(chunk_dir)) if os.path.isdir(chunk_dir) else []:
-        if name.endswith(".csv"):
-            parts.append(pd.read_csv(os.path.join(chunk_dir, name), keep_default_na=True))
+    for name in _csv_files(os.path.join(out_dir, CHUNK_DIR)):
+        parts.append(pd.read_csv(name, keep_default_na=True))
     df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if len(df) and cfg is not None and cfg.fidelity == "screen":
+        reruns = [pd.read_csv(f) for f in _csv_files(os.path.join(out_dir, RERUN_DIR))]
+        df = _merge_reruns(cfg, df, pd.concat(reruns, ignore_index=True) if reruns else None)
     if len(df):
         _write_atomic(os.path.join(out_dir, "results.csv"), df.to_csv(index=False))
     return df
+
+
+def _csv_files(folder):
+    return [os.path.join(folder, f) for f in sorted(os.listdir(folder)) if f.endswith(".csv")] if os.path.isdir(
+        folder) else []
+
+
+def screen_columns(cfg: SweepConfig, columns) -> list[str]:
+    """The columns a model's run of the cycles and 0-60 writes (what a re-run replaces): the status, its reason and
+    every ``<cycle>.*``, ``accel.*`` and ``combined.*`` metric."""
+    scen = {n for n in cfg.scenario_names if n != "handling"} | set(METRIC_SCENARIOS)
+    return [c for c in columns if c in ("status", "reason") or ("." in c and c.split(".", 1)[0] in scen
+                                                                and c not in cfg.varied)]
+
+
+def _merge_reruns(cfg: SweepConfig, df: pd.DataFrame, reruns) -> pd.DataFrame:
+    """A screen sweep's rows: every design keeps its quasi-static values as ``quasi_static.<column>``, and a re-run
+    design's main columns (and ``fidelity``) take its dynamic values."""
+    cols = screen_columns(cfg, df.columns)
+    designs = (df["kind"] == "design").to_numpy()
+    qs = df[cols].astype(object).where(pd.Series(designs, index=df.index), np.nan).add_prefix("quasi_static.")
+    df = pd.concat([df, qs], axis=1)
+    if reruns is not None and len(reruns):
+        by_id = reruns.drop_duplicates("design_id").set_index("design_id")
+        rows = np.flatnonzero(designs & df["design_id"].isin(by_id.index).to_numpy())
+        take = [c for c in cols + ["fidelity"] if c in by_id.columns]
+        for c in take:
+            df[c] = df[c].astype(object)
+        df.loc[df.index[rows], take] = by_id.loc[df["design_id"].iloc[rows], take].to_numpy(object)
+    return df.infer_objects()
 
 
 def config_json(cfg: SweepConfig) -> dict:
@@ -314,7 +439,8 @@ def config_json(cfg: SweepConfig) -> dict:
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
-                dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity)
+                dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
+                screen_neighbours=cfg.screen_neighbours)
 
 
 def config_from_json(d: dict) -> SweepConfig:
