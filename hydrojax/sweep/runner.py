@@ -308,7 +308,7 @@ def _select_screen(cfg: SweepConfig, out_dir: str):
     vals = objective_values(cfg, df)
     chosen = screen_selection(vals, senses, feas, cfg.screen_neighbours)
     front = screen_selection(vals, senses, feas, 0)
-    index = sorted(int(str(i)[1:]) for i in df.loc[chosen, "design_id"])
+    index = sorted(int(str(i)[1:]) for i in df.loc[chosen, "design_id"])      # design_id's inverse
     dump_json(os.path.join(out_dir, SELECTION), dict(
         index=index, quasi_static_front=sorted(df.loc[front, "design_id"].astype(str)),
         neighbours=cfg.screen_neighbours, rule="the quasi-static front and its screen_neighbours nearest feasible "
@@ -344,8 +344,8 @@ def run_sweep(cfg: SweepConfig, out_dir: str, progress=sys.stderr, designs_overr
     os.makedirs(os.path.join(out_dir, CHUNK_DIR), exist_ok=True)
     t0 = time.perf_counter()
     spec = spec_text(cfg)
-    todo = pending(cfg, out_dir)
-    chunks = [t for t in todo if t != REFERENCES and not is_rerun(t)]
+    todo = [t for t in pending(cfg, out_dir) if not is_rerun(t)]          # the re-runs after every chunk
+    chunks = [t for t in todo if t != REFERENCES]
     total_chunks = n_chunks(cfg, n)
     done_designs = n - sum(min(cfg.chunk, n - k * cfg.chunk) for k in chunks)
     where = "" if executor is None or executor.workers is None else f" on {executor.workers} worker(s)"
