@@ -8,7 +8,8 @@ import math
 import os
 import tomllib
 
-__all__ = ["ConfigError", "CATEGORICAL", "fail", "read_toml", "table", "number", "config_files", "read_header"]
+__all__ = ["ConfigError", "CATEGORICAL", "fail", "read_toml", "table", "number", "divides_second", "config_files",
+           "read_header"]
 
 # the design choices a config names by word (hydrojax.paper_design's arguments)
 CATEGORICAL = {"layout": ("4WD", "FWD", "FWD-110"), "loss_set": ("pourmovahed_uw", "manufacturer"),
@@ -54,6 +55,12 @@ def number(value, key):
     if not math.isfinite(float(value)):
         fail(f"{key} = {value!r}: expected a finite number")
     return float(value)
+
+
+def divides_second(x) -> bool:
+    """Whether a step or log interval ``x`` (s) divides one second, to round-off: runs are scanned in whole blocks of
+    one second (``hydrojax.simulate``)."""
+    return x > 0 and abs(round(1.0 / x) * x - 1.0) <= 1e-9
 
 
 def _includes(cfg, path, chain, seen, where=""):

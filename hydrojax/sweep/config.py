@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..configs import CATEGORICAL, ConfigError, config_files, read_header  # the grammar every config shares
+from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, read_header  # the shared grammar
 from ..configs import fail as _fail, number as _number, table as _table
 
 __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations", "config_files", "CATEGORICAL",
@@ -246,7 +246,7 @@ def load_config(path: str) -> SweepConfig:
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         _fail(f"run.chunk = {chunk!r}: expected a positive integer")
     dt = _number(run.get("dt", 0.01), "run.dt")
-    if not 0.0 < dt <= 0.05 or abs(round(1.0 / dt) * dt - 1.0) > 1e-9:
+    if not (dt <= 0.05 and divides_second(dt)):
         _fail(f"run.dt = {dt!r}: expected a step in (0, 0.05] s that divides one second")
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):

@@ -184,8 +184,8 @@ def n_chunks(cfg: SweepConfig, n: int) -> int:
 def task_rows(spec: str, task, designs_override=None) -> list[dict]:
     """The rows of one task of a sweep: ``REFERENCES`` (the paper design and the conventional truck), chunk ``k``
     (designs ``k*chunk`` ... , invalid ones marked, the rest simulated padded to the static chunk shape) or a screen
-    sweep's re-run ``(RERUN, k, indices, shape)`` (those designs, dynamic, padded to ``shape``). A function of the config
-    spec and the task only, so every executor runs the same thing and resume can skip any task.
+    sweep's re-run ``(RERUN, k, indices, shape)`` (those designs, dynamic, padded to ``shape``). A function of the
+    config spec and the task only, so every executor runs the same thing and resume can skip any task.
 
     JAX's x64 mode is set from the config's dtype for the task: float64 needs it (without it JAX silently truncates
     to float32), and a float32 run gives the same numbers whatever the calling process chose."""

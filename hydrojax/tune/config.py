@@ -41,7 +41,7 @@ import os
 
 import numpy as np
 
-from ..configs import CATEGORICAL, ConfigError, read_header  # one grammar for every config
+from ..configs import CATEGORICAL, ConfigError, divides_second, read_header  # one grammar for every config
 from ..configs import table as _table
 from .loss import TERMS, GainBox, LossSpec, Maneuvers, RunSpec, maneuver_grid
 from .optimize import OptimSpec
@@ -228,11 +228,11 @@ def load_config(path: str) -> TuneConfig:
 
     run_t = _table(cfg, "run", RUN_KEYS)
     dt = _number(run_t.get("dt", 0.01), "run.dt", 1e-4, 0.05)
-    if abs(round(1.0 / dt) * dt - 1.0) > 1e-9:
+    if not divides_second(dt):
         _fail(f"run.dt = {dt!r}: expected a step that divides one second")
     log_every = _number(run_t.get("log_every", 0.05), "run.log_every", dt, 1.0)
     steps = round(log_every / dt)
-    if abs(steps * dt - log_every) > 1e-9 or abs(round(1.0 / log_every) * log_every - 1.0) > 1e-9:
+    if abs(steps * dt - log_every) > 1e-9 or not divides_second(log_every):
         _fail(f"run.log_every = {log_every!r}: expected a multiple of run.dt that divides one second")
     dtype = run_t.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
