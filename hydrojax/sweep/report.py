@@ -390,8 +390,8 @@ def _screen_section(sw: _Sweep):
                          f"`{sw.ids[np.flatnonzero(both)[j]]}` |")
     changed = rerun & (qdf["status"].astype(str).to_numpy() != sw.status)
     lines += ["", f"Status changed by the re-run: {int(changed.sum())} of {r}. A design the quasi-static model places "
-              f"outside the front and its {sw.neighbours} nearest neighbours is never re-run; `reports/fidelity.md` measures how much of the "
-              f"dynamic front such a screen recovers.", ""]
+              f"outside the front and its {sw.neighbours} nearest neighbours is never re-run; "
+              f"`reports/fidelity.md` measures how much of the dynamic front such a screen recovers.", ""]
     return lines
 
 
