@@ -301,13 +301,13 @@ def objective_values(cfg: SweepConfig, df: pd.DataFrame) -> np.ndarray:
 def _select_screen(cfg: SweepConfig, out_dir: str):
     """Write a screen sweep's selection (once every chunk is in): the quasi-static front of the config's objectives
     and constraints and its ``run.screen_neighbours`` nearest feasible designs (``pareto.screen_selection``)."""
-    from .pareto import screen_selection
+    from .pareto import non_dominated, screen_selection
     df = assemble(out_dir, cfg)
     senses = [o["sense"] for o in cfg.objectives]
     feas = feasible(cfg, df)
     vals = objective_values(cfg, df)
     chosen = screen_selection(vals, senses, feas, cfg.screen_neighbours)
-    front = screen_selection(vals, senses, feas, 0)
+    front = non_dominated(vals, senses, feas)
     index = sorted(int(str(i)[1:]) for i in df.loc[chosen, "design_id"])      # design_id's inverse
     dump_json(os.path.join(out_dir, SELECTION), dict(
         index=index, quasi_static_front=sorted(df.loc[front, "design_id"].astype(str)),
