@@ -135,10 +135,33 @@ def _zeros_like_struct(struct):
     return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), struct)
 
 
+def _batched_like(tree, ref):
+    """``tree`` unchanged, each leaf made to depend on ``ref``. Under ``vmap`` a scan carry that enters unbatched
+    and leaves the body batched makes JAX batch the body again, once per such round and nested scans multiplying
+    (four traces of the step where one does); carries that start batched, as ``ref`` is, are traced once."""
+    flag = jnp.isnan(ref) | True
+    return jax.tree_util.tree_map(lambda a: jnp.where(flag, a, a), tree)
+
+
+_STEP_SHAPES = {}
+
+
+def _step_shapes(model: Model, pp, s, x, dt, groups):
+    """The (energy, log) shapes of ``model.step``: traced once per model and argument types, not once a program."""
+    leaves, tree = jax.tree_util.tree_flatten((pp, s, x))
+    key = (model, groups, float(dt), tree, tuple(jax.typeof(a) for a in leaves))
+    if key not in _STEP_SHAPES:
+        _STEP_SHAPES[key] = jax.eval_shape(lambda p, s, x: model.step(p, s, x, dt, groups)[1:], pp, s, x)
+    return _STEP_SHAPES[key]
+
+
 def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_blocks, checkpoint):
     """The nested scan: ``((end state, totals, monitors), logs at each block's end)``."""
     mons0, monitor_step = monitors
-    en_struct, log_struct = jax.eval_shape(lambda s: model.step(pp, s, inputs(jnp.int32(0)), dt, groups)[1:], s0)
+    en_struct, log_struct = _step_shapes(model, pp, s0, jax.eval_shape(inputs, jnp.int32(0)), dt, groups)
+    ref = jax.tree_util.tree_leaves(s0)[0]
+    zeros = lambda struct: _batched_like(_zeros_like_struct(struct), ref)
+    s0, mons0 = _batched_like((s0, mons0), ref)
 
     def inner(carry, _):
         s, k, sums, mons, _log = carry
@@ -149,13 +172,13 @@ def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_
 
     def outer(carry, _):
         s, k, totals, mons = carry
-        (s, k, sums, mons, log), _ = lax.scan(inner, (s, k, _zeros_like_struct(en_struct), mons,
-                                                      _zeros_like_struct(log_struct)), None, length=block_steps)
+        (s, k, sums, mons, log), _ = lax.scan(inner, (s, k, zeros(en_struct), mons, zeros(log_struct)), None,
+                                              length=block_steps)
         return (s, k, jax.tree_util.tree_map(jnp.add, totals, sums), mons), log
 
     if checkpoint:          # reverse mode keeps one carry per block and recomputes the block's steps
         outer = jax.checkpoint(outer)
-    (s_end, _, totals, mons), logs = lax.scan(outer, (s0, jnp.int32(0), _zeros_like_struct(en_struct), mons0), None,
+    (s_end, _, totals, mons), logs = lax.scan(outer, (s0, jnp.int32(0), zeros(en_struct), mons0), None,
                                               length=n_blocks)
     return (s_end, totals, mons), logs
 

@@ -29,3 +29,32 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if getattr(config, "_hydrojax_cache_owner", False):
         shutil.rmtree(os.environ.pop(_CACHE_ENV), ignore_errors=True)
+
+
+# Where the suite's time goes: with HYDROJAX_TEST_COMPILE_LOG=FILE each test appends one row (test, phase, wall s,
+# programs compiled, XLA compile s, tracing s) to FILE, so a slow test can be told compiling from running.
+_COMPILE_LOG = os.environ.get("HYDROJAX_TEST_COMPILE_LOG")
+if _COMPILE_LOG:
+    import time
+
+    import pytest
+    from jax import monitoring
+
+    _seconds = {"/jax/core/compile/backend_compile_duration": 0.0, "/jax/core/compile/jaxpr_trace_duration": 0.0}
+    _counts = {"compiles": 0}
+
+    def _listen(event, duration, **_):
+        if event in _seconds:
+            _seconds[event] += duration
+            _counts["compiles"] += event.endswith("backend_compile_duration") and duration > 0.5
+
+    monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        before, n0, t0 = dict(_seconds), _counts["compiles"], time.perf_counter()
+        yield
+        compile_s, trace_s = (_seconds[k] - before[k] for k in _seconds)
+        with open(_COMPILE_LOG, "a") as f:
+            f.write(f"{item.nodeid}\t{time.perf_counter() - t0:.1f}\t{_counts['compiles'] - n0}\t"
+                    f"{compile_s:.1f}\t{trace_s:.1f}\n")

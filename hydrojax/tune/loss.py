@@ -228,10 +228,18 @@ def make_functions(box: GainBox, run: RunSpec, spec: LossSpec):
     one = functools.partial(loss_one, box=box, run=run, spec=spec)
     per_man = jax.vmap(one, in_axes=(None, None, None, 0))
     fwd = jax.jit(jax.vmap(per_man, in_axes=(0, 0, 0, None)))
-    vg = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(None, None, None, 0))
+    per_run = jax.vmap(jax.vmap(one, in_axes=(0, None, None, 0)), in_axes=(0, 0, 0, None))   # gains (D, K, P)
+
+    def total(g_runs, d, ref, lv):
+        loss, aux = per_run(g_runs, d, ref, lv)
+        return loss.sum(), (loss, aux)
 
     def grad(g, d, ref, lv):
-        (loss, aux), gr = vg(g, d, ref, lv)
+        # Every run its own copy of its design's gains, and the gradient of the sum of the independent runs'
+        # losses: each copy's gradient is its run's, exactly, and reverse mode differentiates the batched program
+        # (vmap of a gradient would batch the transposed scans, which costs JAX four times the tracing).
+        g_runs = jnp.broadcast_to(g[:, None, :], (g.shape[0], lv[0].shape[0], g.shape[1]))
+        gr, (loss, aux) = jax.grad(total, has_aux=True)(g_runs, d, ref, lv)
         return loss, gr, aux
 
-    return fwd, jax.jit(jax.vmap(grad, in_axes=(0, 0, 0, None)))
+    return fwd, jax.jit(grad)
