@@ -207,7 +207,7 @@ def test_committed_output_folders_carry_the_marker_and_git_keeps_it():
 
 def test_a_sweep_too_big_to_fit_is_refused_before_anything_is_generated(tmp_path, capsys, monkeypatch):
     from hydrojax.sweep import config
-    monkeypatch.setattr(config, "_lhs", lambda *a: pytest.fail("generated"))
+    monkeypatch.setattr(config, "_qmc_unit", lambda *a: pytest.fail("generated"))
     cfg = write_cfg(tmp_path, **{"samples = 3": "samples = 1000000000000"})
     out = tmp_path / "out"
     for extra in ([], ["--dry-run"]):
@@ -229,15 +229,15 @@ def test_max_designs_sets_the_limit(tmp_path, capsys):
 
 
 def test_each_chunk_generates_only_its_own_designs(tmp_path):
-    """``variations(cfg, lo, hi)`` is ``generate(cfg)[lo:hi]`` (lhs, random, grid and choices alike); the random
-    method draws a chunk's samples alone, so a chunk of a 10^12-sample sweep costs what a chunk costs."""
+    """``variations(cfg, lo, hi)`` is ``generate(cfg)[lo:hi]`` (every sampling method, grid and choices alike); the
+    random method draws a chunk's samples alone, so a chunk of a 10^12-sample sweep costs what a chunk costs."""
     grid = '"power.p_threshold" = [40e3, 50e3, 60e3]\n[variations.choices]\nlayout = ["4WD", "FWD"]'
-    for method in ("lhs", "random"):
-        c = load_config(write_cfg(tmp_path, **{"lhs": method, "samples = 3": "samples = 7",
+    for method in ("lhs", "sobol", "halton", "random"):
+        c = load_config(write_cfg(tmp_path, **{"lhs": method, "samples = 3": "samples = 8",
                                                '"power.p_threshold" = [40e3, 50e3]': grid}))
         v = generate(c)
-        assert len(v) == c.count() == 42 and len({json.dumps(x, sort_keys=True) for x in v}) == 42
-        for lo, hi in ((0, 42), (0, 4), (5, 19), (40, 60), (13, 14)):
+        assert len(v) == c.count() == 48 and len({json.dumps(x, sort_keys=True) for x in v}) == 48
+        for lo, hi in ((0, 48), (0, 4), (5, 19), (40, 60), (13, 14)):
             assert variations(c, lo, hi) == v[lo:hi], (method, lo, hi)
     big = load_config(write_cfg(tmp_path, **{"lhs": "random", "samples = 3": "samples = 1000000000000"}))
     last = variations(big, 2 * 10**12 - 2, 2 * 10**12)

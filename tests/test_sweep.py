@@ -77,6 +77,12 @@ def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
     (("sense = \"min\"", "sense = \"down\""), "objectives[1].sense"),
     (("metric = \"udds60.fuel_kg\"", "metric = \"udds60.fuel\""), "unknown metric"),
     (("samples = 3", "samples = -3"), "variations.samples"),
+    (("method = \"lhs\"", "method = \"lhc\""), "variations.method = 'lhc'"),
+    (("method = \"lhs\"", "method = \"sobol\""), "variations.samples = 3: method 'sobol' keeps its balance only"),
+    (("seed = 3", "seed = 3\nscramble = 1"), "variations.scramble = 1"),
+    (("seed = 3", "seed = 3\noptimization = \"annealing\""), "variations.optimization = 'annealing'"),
+    (("method = \"lhs\"", "method = \"random\"\noptimization = \"lloyd\""), "with method 'lhs', 'sobol' or"),
+    (("method = \"lhs\"", "method = \"random\"\nscramble = false"), "variations.scramble: only with"),
     (("chunk = 4", "chunk = 4\nfidelity = \"fast\""), "run.fidelity"),
     (("chunk = 4", "chunk = 4\nscreen_neighbours = 3"), "run.screen_neighbours is set but"),
     (("chunk = 4", "chunk = 4\nfidelity = \"screen\"\nscreen_neighbours = -1"), "run.screen_neighbours = -1"),
@@ -88,6 +94,40 @@ def test_config_errors_name_the_key_exit_2_and_write_nothing(tmp_path, cycles, c
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_each_sampling_method_is_its_scipy_qmc_design_and_fills_the_box_more_evenly_than_random(tmp_path, cycles):
+    """lhs / sobol / halton are scipy.stats.qmc's, seeded: a Latin hypercube has exactly one point in each of the
+    n strata of every range; each quasi-random sample's centred L2 discrepancy (what run.json reports) is below a
+    uniform random draw's of the same size; the same seed gives the same designs, another seed others."""
+    from scipy.stats import qmc
+    from hydrojax.sweep.config import sample_quality
+    ranges = '"accumulator.volume" = [0.06, 0.10]\n"power.soc_high" = [0.3, 0.5]\n"wheel_pm.displacement" = [4e-5, 8e-5]'
+    lo = np.array([0.06, 0.3, 4e-5])
+    span = np.array([0.04, 0.2, 4e-5])
+
+    def unit(method, seed=3, extra=""):
+        c = load_config(write_cfg(tmp_path, cycles, **{"method = \"lhs\"": f"method = \"{method}\"{extra}",
+                                                       "samples = 3": "samples = 64", "seed = 3": f"seed = {seed}",
+                                                       '"accumulator.volume" = [0.06, 0.10]': ranges,
+                                                       '[variations.grid]\n"power.p_threshold" = [40e3, 50e3]\n': ""}))
+        keys = ("accumulator.volume", "power.soc_high", "wheel_pm.displacement")
+        return c, (np.array([[v[k] for k in keys] for v in generate(c)]) - lo) / span
+
+    cd = {}
+    for method in ("lhs", "sobol", "halton", "random"):
+        c, u = unit(method)
+        assert u.shape == (64, 3) and np.all((u >= -1e-12) & (u < 1.0 + 1e-12))
+        cd[method] = sample_quality(c)["discrepancy"]
+        np.testing.assert_allclose(cd[method], qmc.discrepancy(np.clip(u, 0.0, 1.0)), rtol=1e-6)
+        assert np.array_equal(unit(method)[1], u) and not np.allclose(unit(method, seed=4)[1], u)
+    _, u = unit("lhs")
+    assert all(sorted(np.floor(u[:, j] * 64).astype(int)) == list(range(64)) for j in range(3))
+    assert max(cd["lhs"], cd["sobol"], cd["halton"]) < cd["random"], cd
+    _, centred = unit("lhs", extra="\nscramble = false")
+    np.testing.assert_allclose((centred * 64) % 1.0, 0.5, atol=1e-9)              # each stratum's centre
+    c, _ = unit("lhs", extra="\noptimization = \"random-cd\"")
+    assert sample_quality(c)["discrepancy"] < cd["lhs"]
 
 
 def test_bad_engine_map_file_is_rejected(tmp_path, cycles, capsys):
@@ -116,6 +156,8 @@ def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
     assert len(df) == 6 + 2 and set(df.kind) == {"design", "paper", "conventional"}
     assert (df.status == "ok").all()
     assert {"accumulator.volume", "power.p_threshold", "udds60.mpg_raw", "hwfet60.audit_residual_pct"} <= set(df.columns)
+    sample = json.loads((out / "run.json").read_text())["sample"]
+    assert sample["method"] == "lhs" and sample["dimensions"] == 1 and 0.0 < sample["discrepancy"] < 1.0
     # 2 chunks of designs: one program per scenario for the chunk shape, plus the two reference runs
     assert traces == 2 * 3
     assert len(pd.read_csv(out / "pareto.csv")) >= 1

@@ -100,18 +100,18 @@ def _size(x: float, units) -> str:
 
 def _check_size(cfg, n, limit):
     """Refuse a sweep over ``limit`` designs before anything is generated, with its memory and time estimate."""
-    from .config import ConfigError
+    from .config import QMC, ConfigError
     if n <= limit:
         return
     seconds, rate = _estimate(cfg, n)
-    lhs = cfg.samples * len(cfg.ranges) * 24 if cfg.ranges and cfg.method == "lhs" else 0    # u, its draws, perms
+    lhs = cfg.samples * len(cfg.ranges) * 24 if cfg.ranges and cfg.method in QMC else 0   # u, its draws, perms
     factors = " x ".join([f"samples {cfg.samples}"] * bool(cfg.ranges)
                          + [f"{len(v)} {k}" for k, v in {**cfg.grid, **cfg.choices}.items()])
     raise ConfigError(
         f"variations: {n} designs ({factors}) is over the limit of {limit} designs: about "
         f"{_size(n * DESIGN_BYTES, BYTES)} of memory here for the results ({DESIGN_BYTES // 1000} kB per design)"
-        + (f" and {_size(lhs, BYTES)} in every process for the Latin hypercube (method 'random' draws each chunk's "
-           f"samples alone)" if lhs else "")
+        + (f" and {_size(lhs, BYTES)} in every process for the {cfg.method} sample (method 'random' draws each "
+           f"chunk's samples alone)" if lhs else "")
         + f", and {_size(seconds, SECONDS)} at {rate:.0f} design-s/s. To run it anyway (e.g. on a cluster, "
         f"--scheduler: each chunk's designs are generated where it runs, never held whole), pass --max-designs {n}")
 
@@ -216,6 +216,7 @@ def _resume_conflict(path, cfg, out, config_hash) -> str | None:
 
 def _run(args, cfg, n, out, executor, config_hash) -> int:
     from ..fileio import os_error, remove_output, write_marker
+    from .config import sample_quality
     from .executors import ExecutorError, compilation_cache
     if args.force:
         remove_output(out)
@@ -278,6 +279,7 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
                     dtype=cfg.dtype, **devices, **ex, elapsed_s=round(elapsed, 2), designs=n,
                     simulated_this_run=info["simulated"],
                     chunks=info["chunks"], chunk=cfg.chunk, compilation_cache=cache,
+                    sample=sample_quality(cfg),
                     throughput_design_s_per_s=round(info["simulated"] * sim_seconds / max(elapsed, 1e-9), 1))
     dump_json(os.path.join(out, "run.json"), run_info)
     print(f"done in {elapsed:.0f} s: {int(designs.sum())} designs ({int((ok & designs.to_numpy()).sum())} ok), "

@@ -12,9 +12,13 @@ Schema (README "Sweep configs" has an example)::
     [data]                             # optional user data files
     engine_map = "my_map.csv"          # speed_rpm,torque_nm,fuel_gps grid; engine_wot = "wot.csv"
     [variations]
-    method = "lhs"                     # lhs | random | grid (grid: only explicit lists)
-    samples = 1024                     # continuous samples (lhs/random)
+    method = "lhs"                     # lhs | sobol | halton | random | grid (grid: only explicit lists);
+                                       # lhs, sobol, halton: scipy.stats.qmc, scrambled; random: uniform
+    samples = 1024                     # continuous samples (sobol: a power of two)
     seed = 0
+    scramble = true                    # lhs: random point in its stratum (false: the stratum's centre);
+                                       # sobol, halton: Owen / permutation scrambling (false: the bare sequence)
+    optimization = "random-cd"         # optional, lhs / sobol / halton: scipy's "random-cd" or "lloyd"
     [variations.ranges]                # continuous ranges [lo, hi] by dotted path
     "wheel_pm.displacement" = [40e-6, 80e-6]
     [variations.grid]                  # explicit lists, crossed with the samples
@@ -45,7 +49,8 @@ Schema (README "Sweep configs" has an example)::
     fidelity = "dynamic"               # or "quasi_static": cycles and 0-60 on the quasi-static model at its own
                                        # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~20x faster;
                                        # or "screen": every design quasi-static, then the quasi-static front and
-                                       # its screen_neighbours nearest designs re-run dynamic (the front from those)
+                                       # the screen_neighbours designs nearest to being on it re-run dynamic (the front
+                                       # from those)
     screen_neighbours = 32             # "screen": designs re-run beside the quasi-static front
 """
 from __future__ import annotations
@@ -64,7 +69,11 @@ __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations"
 
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
             "tune"}
-VAR_KEYS = {"method", "samples", "seed", "ranges", "grid", "choices"}
+VAR_KEYS = {"method", "samples", "seed", "scramble", "optimization", "ranges", "grid", "choices"}
+METHODS = ("lhs", "sobol", "halton", "random", "grid")
+QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # method -> scipy.stats.qmc engine
+OPTIMIZATIONS = ("random-cd", "lloyd")
+DISCREPANCY_MAX = 16384     # samples up to which run.json's centred L2 discrepancy is computed (O(n^2 k))
 SCEN_KEYS = {"cycles", "acceleration", "handling"}
 RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity", "screen_neighbours"}
 FIDELITIES = ("dynamic", "quasi_static", "screen")
@@ -97,6 +106,8 @@ class SweepConfig:
     color_by: str | None = None
     fidelity: str = "dynamic"          # the model of the cycles and acceleration runs (handling: always dynamic)
     screen_neighbours: int = 32        # "screen": non-front designs re-run beside the quasi-static front
+    scramble: bool = True              # lhs / sobol / halton: scipy.stats.qmc's scramble
+    optimization: str | None = None    # lhs / sobol / halton: scipy.stats.qmc's optimization
     raw: dict = field(default_factory=dict)
 
     @property
@@ -141,11 +152,23 @@ def load_config(path: str) -> SweepConfig:
 
     var = _table(cfg, "variations", VAR_KEYS)
     method = var.get("method", "lhs")
-    if method not in ("lhs", "random", "grid"):
-        _fail(f"variations.method = {method!r}: expected 'lhs', 'random' or 'grid'")
+    if method not in METHODS:
+        _fail(f"variations.method = {method!r}: expected one of {', '.join(map(repr, METHODS))}")
     samples = var.get("samples", 1)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         _fail(f"variations.samples = {samples!r}: expected a positive integer")
+    if method == "sobol" and samples & (samples - 1):
+        _fail(f"variations.samples = {samples}: method 'sobol' keeps its balance only at a power of two "
+              f"(e.g. {1 << (samples - 1).bit_length()}); 'lhs' and 'halton' take any count")
+    scramble = var.get("scramble", True)
+    if not isinstance(scramble, bool):
+        _fail(f"variations.scramble = {scramble!r}: expected true or false")
+    optimization = var.get("optimization")
+    if optimization is not None and (method not in QMC or optimization not in OPTIMIZATIONS):
+        _fail(f"variations.optimization = {optimization!r}: expected {' or '.join(map(repr, OPTIMIZATIONS))}, "
+              f"with method 'lhs', 'sobol' or 'halton'")
+    if "scramble" in var and method not in QMC:
+        _fail(f"variations.scramble: only with method 'lhs', 'sobol' or 'halton' (method is {method!r})")
     seed = var.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int):
         _fail(f"variations.seed = {seed!r}: expected an integer")
@@ -280,6 +303,7 @@ def load_config(path: str) -> SweepConfig:
             _fail(f"tune.config = {tune['config']!r}: {e}")
 
     sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
+                     scramble=scramble, optimization=optimization,
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
                      handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
@@ -326,30 +350,44 @@ def _check_data(data):
         _fail(f"data: {e}")
 
 
-def _lhs(n, k, rng):
-    """Latin hypercube on [0, 1)^k: one sample per stratum per dimension, strata shuffled independently."""
-    u = (np.arange(n)[:, None] + rng.random((n, k))) / n
-    for j in range(k):
-        u[:, j] = u[rng.permutation(n), j]
-    return u
-
-
 @functools.lru_cache(maxsize=2)
-def _lhs_unit(n, k, seed):
-    """The whole Latin hypercube of a sweep, once per process: its strata are shuffled over all ``n`` samples, so
-    ``lhs`` holds n x k floats (8 bytes per sample and range), never the designs."""
-    u = _lhs(n, k, np.random.default_rng(seed))
+def _qmc_unit(method, n, k, seed, scramble, optimization):
+    """The whole quasi-random sample of a sweep in [0, 1)^k (scipy.stats.qmc, seeded), once per process: a Latin
+    hypercube's strata and a sequence's scrambling span all ``n`` samples, so it holds n x k floats (8 bytes per
+    sample and range), never the designs."""
+    from scipy.stats import qmc
+    engine = getattr(qmc, QMC[method])(d=k, scramble=scramble, optimization=optimization,
+                                       rng=np.random.default_rng(seed))
+    u = engine.random(n)
     u.flags.writeable = False
     return u
 
 
 def _unit_rows(cfg, k, lo, hi):
     """Rows lo..hi of the continuous samples in [0, 1)^k."""
-    if cfg.method == "lhs":
-        return _lhs_unit(cfg.samples, k, cfg.seed)[lo:hi]
+    if cfg.method in QMC:
+        return _qmc_unit(cfg.method, cfg.samples, k, cfg.seed, cfg.scramble, cfg.optimization)[lo:hi]
     rng = np.random.default_rng(cfg.seed)
     rng.bit_generator.advance(lo * k)          # as if rows 0..lo had been drawn: random streams chunk by chunk
     return rng.random((hi - lo, k))
+
+
+def sample_quality(cfg: SweepConfig) -> dict:
+    """The continuous sample's centred L2 discrepancy (scipy.stats.qmc.discrepancy, "CD"; lower is more uniform;
+    a Latin hypercube or a scrambled Sobol' sequence of the same size is well below a uniform random draw), for
+    run.json. Computed up to :data:`DISCREPANCY_MAX` samples (its cost grows with n^2)."""
+    k = len(cfg.ranges)
+    out = dict(method=cfg.method, samples=cfg.samples if k else 0, dimensions=k,
+               scramble=cfg.scramble if cfg.method in QMC else None, optimization=cfg.optimization,
+               discrepancy_kind="CD (centred L2), scipy.stats.qmc.discrepancy", discrepancy=None)
+    if k == 0:
+        out["discrepancy_note"] = "no continuous ranges"
+    elif cfg.samples > DISCREPANCY_MAX:
+        out["discrepancy_note"] = f"not computed above {DISCREPANCY_MAX} samples (its cost grows with n^2)"
+    else:
+        from scipy.stats import qmc
+        out["discrepancy"] = float(qmc.discrepancy(_unit_rows(cfg, k, 0, cfg.samples), method="CD"))
+    return out
 
 
 def variations(cfg: SweepConfig, lo: int = 0, hi: int | None = None) -> list[dict]:

@@ -300,7 +300,8 @@ def objective_values(cfg: SweepConfig, df: pd.DataFrame) -> np.ndarray:
 
 def _select_screen(cfg: SweepConfig, out_dir: str):
     """Write a screen sweep's selection (once every chunk is in): the quasi-static front of the config's objectives
-    and constraints and its ``run.screen_neighbours`` nearest feasible designs (``pareto.screen_selection``)."""
+    and constraints and the ``run.screen_neighbours`` feasible designs nearest to being on it
+    (``pareto.screen_selection``)."""
     from .pareto import non_dominated, screen_selection
     df = assemble(out_dir, cfg)
     senses = [o["sense"] for o in cfg.objectives]
@@ -311,8 +312,9 @@ def _select_screen(cfg: SweepConfig, out_dir: str):
     index = sorted(int(str(i)[1:]) for i in df.loc[chosen, "design_id"])      # design_id's inverse
     dump_json(os.path.join(out_dir, SELECTION), dict(
         index=index, quasi_static_front=sorted(df.loc[front, "design_id"].astype(str)),
-        neighbours=cfg.screen_neighbours, rule="the quasi-static front and its screen_neighbours nearest feasible "
-        "designs (objectives divided by the front's range), re-run dynamic"))
+        neighbours=cfg.screen_neighbours, rule="the quasi-static front and the screen_neighbours feasible designs "
+        "nearest to being on it (pareto.dominance_gap: the least improvement of every objective at once, each "
+        "divided by the front's range, that would put a design on the front), re-run dynamic"))
 
 
 def _local(spec, tasks, designs_override):
@@ -440,7 +442,7 @@ def config_json(cfg: SweepConfig) -> dict:
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
                 dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
-                screen_neighbours=cfg.screen_neighbours)
+                screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization)
 
 
 def config_from_json(d: dict) -> SweepConfig:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from scipy.stats import qmc
 
 from .loss import GainBox, LossSpec, Maneuvers, RunSpec, make_functions
 
@@ -191,7 +192,7 @@ class Tuner:
         rng = np.random.default_rng(self.opt.seed)
         n_d, n_p = gains0.shape
         t0 = time.perf_counter()
-        lhs = (np.stack([rng.permutation(n) for _ in range(n_p)], 1) + rng.random((n, n_p))) / n
+        lhs = qmc.LatinHypercube(d=n_p, rng=rng).random(n)
         cands, losses = [gains0], []
         for i in range(n + 1):
             if i > 0:          # the same points for every design
