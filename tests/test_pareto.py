@@ -186,3 +186,16 @@ def test_screen_selection_is_the_front_and_its_nearest_eligible_rows():
     np.testing.assert_array_equal(screen_selection(v, ["max", "max"], feas, 1), [1, 1, 1, 0, 0, 0])
     np.testing.assert_array_equal(screen_selection(v, ["max", "max"], feas, 10), [1, 1, 1, 1, 0, 0])
     assert not screen_selection(v, ["max", "max"], np.zeros(6, bool), 3).any()     # no front, nothing to screen
+
+
+def test_the_neighbours_are_the_rows_nearest_to_being_on_the_front_not_nearest_to_a_front_row():
+    """The additive epsilon gap: row 1 trails the front row by 0.001 in the first objective only (5 away from it in
+    the second), row 2 trails by 0.3 in both (0.42 away): a 0.1 % model error can put row 1 on the front, so it is
+    the one re-run. The gap is max over front rows of min over objectives of the shortfall, 0 on the front."""
+    from hydrojax.sweep.pareto import dominance_gap, screen_selection
+    v = np.array([[1.0, 1.0], [0.999, -4.0], [0.7, 0.7]])
+    np.testing.assert_allclose(dominance_gap(v, v[:1], ["max", "max"]), [0.0, 0.001, 0.3], atol=1e-12)
+    np.testing.assert_array_equal(screen_selection(v, ["max", "max"], None, 1), [1, 1, 0])
+    # two front rows (ranges 1 and 2): a row dominated by both needs the larger of its two escapes
+    f = np.array([[0.0, 2.0], [1.0, 0.0]])                             # minimise both
+    np.testing.assert_allclose(dominance_gap([[1.5, 2.5]], f, ["min", "min"]), [max(min(1.5, 0.25), min(0.5, 1.25))])

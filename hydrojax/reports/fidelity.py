@@ -101,7 +101,7 @@ def agreement(dyn, qs):
 
 def fronts(cfg, dyn, qs, near=(0, 8, 32)):
     """The config's Pareto front from each model's values, and how much of the dynamic front a screen recovers: the
-    quasi-static front plus its ``k`` nearest non-front designs (objective space, scaled by the front's range),
+    quasi-static front plus the ``k`` non-front designs nearest to being on it (``pareto.dominance_gap``),
     re-run dynamic (here: their dynamic values), then that set's own dynamic front."""
     from ..sweep.pareto import non_dominated, screen_selection
 
@@ -251,7 +251,8 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
           "with the median within 0.3 %, the verdict identical for at least 99 %, 0-60 within 2 %.", "",
           "## Pareto fronts (the config's objectives and constraints)", "",
           f"Dynamic front {fr['dynamic_front']} designs, quasi-static front {fr['quasi_static_front']}, both "
-          f"{fr['shared']}. A screen re-runs the quasi-static front and its `k` nearest non-front designs dynamically "
+          f"{fr['shared']}. A screen re-runs the quasi-static front and the `k` non-front designs nearest to being on it "
+          "(`pareto.dominance_gap`) dynamically "
           "and takes the front of those dynamic values:", "",
           _md_table(["k", "designs re-run", "dynamic front members recovered", "share", "false members"],
                     [[s["neighbours"], s["rerun"], s["recovered"], f"{100 * s['share']:.1f} %", s["false"]]

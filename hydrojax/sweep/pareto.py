@@ -226,16 +226,32 @@ def distance_to_front(point, front_values, senses: Sequence[str], scale=None) ->
     return float(np.sqrt(np.min(np.sum(((f - p) / s) ** 2, axis=1))))
 
 
+def dominance_gap(points, front_values, senses: Sequence[str]) -> np.ndarray:
+    """``(n,)``: how far each row of ``points`` is from being on the front of ``front_values``, as the smallest
+    improvement of every objective at once (each divided by the front's range; a zero or non-finite range counts
+    as 1) that leaves it dominated by no front row: the additive epsilon indicator of the point against the front
+    (Zitzler et al., IEEE TEC 7(2), 2003), ``max over front rows f of min over objectives (p - f)``, 0 on the
+    front. Unlike :func:`distance_to_front` it is small for a point that trails a front row in one objective only,
+    however far it lies from that row in the others: a model error of a few tenths of a per cent in that one
+    objective can put it on the front."""
+    f = _as_min(front_values, senses)
+    p = _as_min(np.atleast_2d(np.asarray(points, dtype=float)), senses)
+    f = f[np.all(np.isfinite(f), axis=1)]
+    s = np.ptp(f, axis=0) if len(f) else np.ones(p.shape[1])
+    s = np.where(np.isfinite(s) & (s > 0), s, 1.0)
+    gap = np.max(np.min((p[:, None, :] - f[None, :, :]) / s, axis=2), axis=1, initial=-np.inf)
+    return np.maximum(gap, 0.0)
+
+
 def screen_selection(values, senses: Sequence[str], feasible=None, neighbours: int = 0) -> np.ndarray:
-    """Boolean ``(n,)`` mask of what a screen re-runs at full fidelity: the front of ``values`` plus its
-    ``neighbours`` nearest eligible rows off the front (:func:`distance_to_front`, objectives divided by the front's
-    range; ties by row order). Rows that cannot be on the front (ineligible) are never picked."""
+    """Boolean ``(n,)`` mask of what a screen re-runs at full fidelity: the front of ``values`` plus the
+    ``neighbours`` eligible rows off the front nearest to being on it (:func:`dominance_gap`; ties by row order).
+    Rows that cannot be on the front (ineligible) are never picked."""
     front = non_dominated(values, senses, feasible)
     chosen = front.copy()
     if neighbours > 0 and front.any():
         v = np.asarray(values, dtype=float)
-        eligible = _eligible(_as_min(v, senses), feasible) & ~front
-        rows = np.flatnonzero(eligible)
-        dist = np.array([distance_to_front(v[i], v[front], senses) for i in rows])
-        chosen[rows[np.argsort(dist, kind="stable")[:neighbours]]] = True
+        rows = np.flatnonzero(_eligible(_as_min(v, senses), feasible) & ~front)
+        gap = dominance_gap(v[rows], v[front], senses)
+        chosen[rows[np.argsort(gap, kind="stable")[:neighbours]]] = True
     return chosen

@@ -371,7 +371,7 @@ def _screen_section(sw: _Sweep):
     lines = ["## Screening (`run.fidelity = \"screen\"`)", "",
              f"All {n} designs ran the cycles and 0-60 on the quasi-static model (`hydrojax.models.quasi_static`, "
              f"docs/model.md section 25); its front ({int(q_front.sum())} designs) and its "
-             f"{sw.neighbours} nearest feasible designs, {r} in all, were re-run on the dynamic model, and the "
+             f"{sw.neighbours} feasible designs nearest to being on it (`pareto.dominance_gap`), {r} in all, were re-run on the dynamic model, and the "
              f"front in this report is drawn from their dynamic values. `results.csv` holds both: each row's main "
              f"columns from the model its `fidelity` names, its quasi-static values in `quasi_static.<column>`.", ""]
     if sw.front.any():
@@ -390,7 +390,7 @@ def _screen_section(sw: _Sweep):
                          f"`{sw.ids[np.flatnonzero(both)[j]]}` |")
     changed = rerun & (qdf["status"].astype(str).to_numpy() != sw.status)
     lines += ["", f"Status changed by the re-run: {int(changed.sum())} of {r}. A design the quasi-static model places "
-              f"outside the front and its {sw.neighbours} nearest neighbours is never re-run; "
+              f"outside the front and its {sw.neighbours} neighbours is never re-run; "
               f"`reports/fidelity.md` measures how much of the dynamic front such a screen recovers.", ""]
     return lines
 
