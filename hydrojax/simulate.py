@@ -139,7 +139,7 @@ def _batched_like(tree, ref):
     """``tree`` unchanged, each leaf made to depend on ``ref``. Under ``vmap`` a scan carry that enters unbatched
     and leaves the body batched makes JAX batch the body again, once per such round and nested scans multiplying
     (four traces of the step where one does); carries that start batched, as ``ref`` is, are traced once."""
-    flag = jnp.isnan(ref) | True
+    flag = jnp.any(jnp.isnan(ref)) | True                       # a scalar, whatever ref's shape
     return jax.tree_util.tree_map(lambda a: jnp.where(flag, a, a), tree)
 
 
