@@ -237,7 +237,8 @@ def make_functions(box: GainBox, run: RunSpec, spec: LossSpec):
     def grad(g, d, ref, lv):
         # Every run its own copy of its design's gains, and the gradient of the sum of the independent runs'
         # losses: each copy's gradient is its run's, exactly, and reverse mode differentiates the batched program
-        # (vmap of a gradient would batch the transposed scans, which costs JAX four times the tracing).
+        # (a vmap of per-run gradients makes JAX batch the transposed scans: 28 s of tracing against 18 s for the
+        # smoke config's batch, measured).
         g_runs = jnp.broadcast_to(g[:, None, :], (g.shape[0], lv[0].shape[0], g.shape[1]))
         gr, (loss, aux) = jax.grad(total, has_aux=True)(g_runs, d, ref, lv)
         return loss, gr, aux
