@@ -102,7 +102,8 @@ def test_each_sampling_method_is_its_scipy_qmc_design_and_fills_the_box_more_eve
     uniform random draw's of the same size; the same seed gives the same designs, another seed others."""
     from scipy.stats import qmc
     from hydrojax.sweep.config import sample_quality
-    ranges = '"accumulator.volume" = [0.06, 0.10]\n"power.soc_high" = [0.3, 0.5]\n"wheel_pm.displacement" = [4e-5, 8e-5]'
+    ranges = ('"accumulator.volume" = [0.06, 0.10]\n"power.soc_high" = [0.3, 0.5]\n'
+              '"wheel_pm.displacement" = [4e-5, 8e-5]')
     lo = np.array([0.06, 0.3, 4e-5])
     span = np.array([0.04, 0.2, 4e-5])
 

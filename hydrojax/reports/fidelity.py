@@ -251,8 +251,8 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
           "with the median within 0.3 %, the verdict identical for at least 99 %, 0-60 within 2 %.", "",
           "## Pareto fronts (the config's objectives and constraints)", "",
           f"Dynamic front {fr['dynamic_front']} designs, quasi-static front {fr['quasi_static_front']}, both "
-          f"{fr['shared']}. A screen re-runs the quasi-static front and the `k` non-front designs nearest to being on it "
-          "(`pareto.dominance_gap`) dynamically "
+          f"{fr['shared']}. A screen re-runs the quasi-static front and the `k` non-front designs nearest to "
+          "being on it (`pareto.dominance_gap`) dynamically "
           "and takes the front of those dynamic values:", "",
           _md_table(["k", "designs re-run", "dynamic front members recovered", "share", "false members"],
                     [[s["neighbours"], s["rerun"], s["recovered"], f"{100 * s['share']:.1f} %", s["false"]]

@@ -371,7 +371,8 @@ def _screen_section(sw: _Sweep):
     lines = ["## Screening (`run.fidelity = \"screen\"`)", "",
              f"All {n} designs ran the cycles and 0-60 on the quasi-static model (`hydrojax.models.quasi_static`, "
              f"docs/model.md section 25); its front ({int(q_front.sum())} designs) and its "
-             f"{sw.neighbours} feasible designs nearest to being on it (`pareto.dominance_gap`), {r} in all, were re-run on the dynamic model, and the "
+             f"{sw.neighbours} feasible designs nearest to being on it (`pareto.dominance_gap`), {r} in all, "
+             f"were re-run on the dynamic model, and the "
              f"front in this report is drawn from their dynamic values. `results.csv` holds both: each row's main "
              f"columns from the model its `fidelity` names, its quasi-static values in `quasi_static.<column>`.", ""]
     if sw.front.any():
