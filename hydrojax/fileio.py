@@ -13,7 +13,7 @@ import tempfile
 
 from .version import __version__
 
-__all__ = ["write_atomic", "save_figure", "versions", "MARKER", "OutputError", "write_marker", "read_marker",
+__all__ = ["write_atomic", "pyplot", "save_figure", "versions", "MARKER", "OutputError", "write_marker", "read_marker",
            "read_json", "output_entries", "check_output", "check_file", "check_writable", "remove_output",
            "stage_folder", "swap_in", "os_error", "run_cli"]
 
@@ -52,6 +52,14 @@ def write_atomic(path: str, data: str | bytes) -> None:
         if isinstance(e, OSError) and e.errno is not None:
             raise OSError(e.errno, e.strerror, path) from e       # the file meant, not the temporary one
         raise
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the file-only Agg backend (reports never open a window)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
 
 
 def save_figure(fig, path: str, **kwargs) -> None:

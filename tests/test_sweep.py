@@ -11,6 +11,7 @@ import pytest
 from hydrojax import fmvss126 as fm
 from hydrojax.cycles import load_cycle
 from hydrojax.simulate import TRACE_COUNT
+from hydrojax.sweep import sensitivity
 from hydrojax.sweep.__main__ import main
 from hydrojax.sweep.config import ConfigError, generate, load_config
 from hydrojax.sweep.runner import run_sweep
@@ -330,6 +331,38 @@ def test_a_quasi_static_sweep_runs_its_cycles_on_that_model(tmp_path, cycles, cl
     both = df.merge(dyn, on="design_id", suffixes=("_qs", "_dyn"))
     err = both["udds60.fuel_kg_qs"] / both["udds60.fuel_kg_dyn"] - 1.0
     assert np.all(np.abs(err[both.kind_qs == "design"]) < 0.1), err
+
+
+def test_a_sensitivity_sweep_writes_its_indices_from_its_own_results(tmp_path, cycles):
+    # after the quasi-static test in this file: the same chunk shape and cycles, so no new program is compiled
+    cfg = write_cfg(tmp_path, cycles, extra="[analysis]\nsensitivity = \"morris\"\nresamples = 50\n",
+                    **{"method = \"lhs\"\n": "", "chunk = 4": "chunk = 4\nfidelity = \"quasi_static\""})
+    out = tmp_path / "sens"
+    assert main([cfg, "--out", str(out)]) == 0
+    df = pd.read_csv(out / "results.csv")
+    designs = df[df.kind == "design"].set_index("design_id")
+    assert len(designs) == 3 * (2 + 1) and (designs.status == "ok").all()     # 3 trajectories of 2 factors
+    t = pd.read_csv(out / "sensitivity.csv")
+    assert list(t.columns) == list(sensitivity.MORRIS_COLUMNS)
+    assert sorted(t.metric.unique()) == ["udds60.fuel_kg", "udds60.mpg_raw"] and (t.used == 3).all()
+    # mu* of the fuel, recomputed by hand from results.csv: each step moves one input by a whole or a two-thirds
+    # range; its effect is the fuel's change over the input's change of position in its range
+    vol = (designs["accumulator.volume"] - 0.06) / 0.04
+    thr = (designs["power.p_threshold"] - 40e3) / 10e3
+    y = designs["udds60.fuel_kg"].to_numpy()
+    effects = {"accumulator.volume": [], "power.p_threshold": []}
+    for i in range(0, 9, 3):
+        for j in (i, i + 1):
+            dv, dp = vol.iloc[j + 1] - vol.iloc[j], thr.iloc[j + 1] - thr.iloc[j]
+            name, dx = ("accumulator.volume", dv) if abs(dv) > abs(dp) else ("power.p_threshold", dp)
+            effects[name].append((y[j + 1] - y[j]) / dx)
+    got = t[t.metric == "udds60.fuel_kg"].set_index("input")
+    for name, e in effects.items():
+        assert got.loc[name, "mu_star"] == pytest.approx(np.mean(np.abs(e)), rel=1e-6)
+    assert json.loads((out / "run.json").read_text())["sample"]["method"] == "salib-morris"
+    report = (out / "report.md").read_text()
+    assert "## Global sensitivity" in report and "![sensitivity](sensitivity.png)" in report
+    assert (out / "sensitivity.png").stat().st_size > 0
 
 
 @pytest.mark.slow

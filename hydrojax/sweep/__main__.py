@@ -265,8 +265,14 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     _write_atomic(os.path.join(out, "results.csv"), df_out.to_csv(index=False))
     _write_atomic(os.path.join(out, "pareto.csv"), df_out[front].to_csv(index=False))
     report_cfg = dict(name=cfg.name, objectives=cfg.objectives, constraints=cfg.constraints, varied=cfg.varied,
-                      color_by=cfg.color_by, fidelity=cfg.fidelity, screen_neighbours=cfg.screen_neighbours)
-    files = write_report(out, df, report_cfg, front)
+                      color_by=cfg.color_by, fidelity=cfg.fidelity, screen_neighbours=cfg.screen_neighbours,
+                      sensitivity=cfg.sensitivity, confidence=cfg.confidence)
+    indices = None
+    if cfg.sensitivity:
+        from .sensitivity import analyze
+        indices = analyze(cfg, df)
+        _write_atomic(os.path.join(out, "sensitivity.csv"), indices.to_csv(index=False))
+    files = write_report(out, df, report_cfg, front, indices)
     sim_seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
     from ..fileio import versions as package_versions
     versions = package_versions()
@@ -283,7 +289,8 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
                     throughput_design_s_per_s=round(info["simulated"] * sim_seconds / max(elapsed, 1e-9), 1))
     dump_json(os.path.join(out, "run.json"), run_info)
     print(f"done in {elapsed:.0f} s: {int(designs.sum())} designs ({int((ok & designs.to_numpy()).sum())} ok), "
-          f"{int(front.sum())} on the front; wrote {out}/results.csv, pareto.csv, report.md, "
+          f"{int(front.sum())} on the front; wrote {out}/results.csv, pareto.csv, "
+          f"{'sensitivity.csv, ' if cfg.sensitivity else ''}report.md, "
           f"{', '.join(f for f in files if f.endswith('.png'))}, run.json")
     return 0
 

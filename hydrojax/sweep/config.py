@@ -39,6 +39,15 @@ Schema (README "Sweep configs" has an example)::
     metric = "udds.trace_ok"
     op = "=="                          # == != < <= > >=
     value = true
+    [analysis]                         # optional: global sensitivity of every objective (SALib)
+    sensitivity = "sobol"              # or "morris". Every varied input becomes a factor, uniform over its range or
+                                       # its listed values (grid and choices are sampled, not crossed); the sample
+                                       # is SALib's (no variations.method) and variations.samples its base size N:
+                                       # sobol N (k + 2) designs for k factors (N a power of two), morris N (k + 1).
+                                       # Writes sensitivity.csv and sensitivity.png; run.fidelity not "screen"
+    levels = 4                         # morris: grid levels
+    resamples = 1000                   # bootstrap resamples of the confidence intervals
+    confidence = 0.95
     [tune]                             # optional: tune each design's gains before it runs (hydrojax.tune config:
     config = "tune_vsc.toml"           # its gains, maneuvers, loss, optimizer; its [designs] are ignored); costly
     [run]
@@ -63,12 +72,14 @@ import numpy as np
 
 from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, read_header  # the shared grammar
 from ..configs import fail as _fail, number as _number, table as _table
+from . import sensitivity
 
 __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations", "config_files", "CATEGORICAL",
            "METRIC_SCENARIOS"]
 
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
-            "tune"}
+            "tune", "analysis"}
+ANALYSIS_KEYS = {"sensitivity", "levels", "resamples", "confidence"}
 VAR_KEYS = {"method", "samples", "seed", "scramble", "optimization", "ranges", "grid", "choices"}
 METHODS = ("lhs", "sobol", "halton", "random", "grid")
 QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # method -> scipy.stats.qmc engine
@@ -108,6 +119,10 @@ class SweepConfig:
     screen_neighbours: int = 32        # "screen": non-front designs re-run beside the quasi-static front
     scramble: bool = True              # lhs / sobol / halton: scipy.stats.qmc's scramble
     optimization: str | None = None    # lhs / sobol / halton: scipy.stats.qmc's optimization
+    sensitivity: str = ""              # "" off, else "sobol" or "morris" (hydrojax.sweep.sensitivity)
+    levels: int = 4                    # morris: grid levels
+    resamples: int = 1000              # bootstrap resamples of the confidence intervals
+    confidence: float = 0.95           # their level
     raw: dict = field(default_factory=dict)
 
     @property
@@ -120,6 +135,8 @@ class SweepConfig:
         return names + (["accel"] if self.acceleration else []) + (["handling"] if self.handling else [])
 
     def count(self) -> int:
+        if self.sensitivity:
+            return sensitivity.count(self)
         n = self.samples if self.ranges else 1
         for v in list(self.grid.values()) + list(self.choices.values()):
             n *= len(v)
@@ -150,15 +167,22 @@ def load_config(path: str) -> SweepConfig:
     if data:
         _check_data(data)
 
+    analysis = _analysis(cfg)
     var = _table(cfg, "variations", VAR_KEYS)
-    method = var.get("method", "lhs")
-    if method not in METHODS:
+    if analysis["sensitivity"]:
+        for key in ("method", "scramble", "optimization"):
+            if key in var:
+                _fail(f"variations.{key}: not with analysis.sensitivity = {analysis['sensitivity']!r}, whose sample "
+                      f"is SALib's (variations.samples is its base size)")
+    method = "salib" if analysis["sensitivity"] else var.get("method", "lhs")
+    if method not in METHODS + ("salib",):
         _fail(f"variations.method = {method!r}: expected one of {', '.join(map(repr, METHODS))}")
     samples = var.get("samples", 1)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         _fail(f"variations.samples = {samples!r}: expected a positive integer")
-    if method == "sobol" and samples & (samples - 1):
-        _fail(f"variations.samples = {samples}: method 'sobol' keeps its balance only at a power of two "
+    if (method == "sobol" or analysis["sensitivity"] == "sobol") and samples & (samples - 1):
+        what = "analysis.sensitivity 'sobol'" if analysis["sensitivity"] else "method 'sobol'"
+        _fail(f"variations.samples = {samples}: {what} keeps its balance only at a power of two "
               f"(e.g. {1 << (samples - 1).bit_length()}); 'lhs' and 'halton' take any count")
     scramble = var.get("scramble", True)
     if not isinstance(scramble, bool):
@@ -206,6 +230,13 @@ def load_config(path: str) -> SweepConfig:
     overlap = (set(ranges) & set(grid)) | (set(ranges) & set(choices)) | (set(grid) & set(choices))
     if overlap:
         _fail(f"variations: {', '.join(sorted(overlap))} varied twice")
+    if analysis["sensitivity"] and not (ranges or grid or choices):
+        _fail("analysis.sensitivity: nothing is varied (variations.ranges, grid or choices)")
+    for where, listed in (("grid", grid), ("choices", choices)):
+        for key, values in listed.items():
+            if analysis["sensitivity"] and len(values) < 2:
+                _fail(f"variations.{where}.{key!r} = {values!r}: one value is not a factor of "
+                      f"analysis.sensitivity (set it in [base])")
 
     scen = _table(cfg, "scenarios", SCEN_KEYS)
     cycles = scen.get("cycles", ["udds", "hwfet"])
@@ -280,6 +311,9 @@ def load_config(path: str) -> SweepConfig:
     neighbours = run.get("screen_neighbours", 32)
     if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 0:
         _fail(f"run.screen_neighbours = {neighbours!r}: expected a non-negative integer")
+    if analysis["sensitivity"] and fidelity == "screen":
+        _fail("analysis.sensitivity with run.fidelity = \"screen\": the indices need every design on one model "
+              "(\"quasi_static\" or \"dynamic\")")
     if "screen_neighbours" in run and fidelity != "screen":
         _fail(f"run.screen_neighbours is set but run.fidelity = {fidelity!r}: it only applies to \"screen\"")
     color_by = run.get("color_by")
@@ -307,8 +341,30 @@ def load_config(path: str) -> SweepConfig:
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
                      handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
-                     screen_neighbours=neighbours, raw=cfg)
+                     screen_neighbours=neighbours, **analysis, raw=cfg)
     return sc
+
+
+def _analysis(cfg) -> dict:
+    """The [analysis] table, validated, as SweepConfig fields (the defaults where it is absent)."""
+    a = _table(cfg, "analysis", ANALYSIS_KEYS)
+    kind = a.get("sensitivity", "")
+    if "sensitivity" in a and kind not in sensitivity.KINDS:
+        _fail(f"analysis.sensitivity = {kind!r}: expected one of {', '.join(map(repr, sensitivity.KINDS))}")
+    only = dict(levels="morris")
+    for key in sorted(set(a) - {"sensitivity"}):
+        if only.get(key, kind) != kind or not kind:
+            _fail(f"analysis.{key}: only with analysis.sensitivity = {only.get(key, 'sobol or morris')!r}")
+    levels, resamples = a.get("levels", 4), a.get("resamples", 1000)
+    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 2:
+        _fail(f"analysis.levels = {levels!r}: expected an integer of at least 2 (SALib suggests an even count)")
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 10:
+        _fail(f"analysis.resamples = {resamples!r}: expected an integer of at least 10 (bootstrap resamples)")
+    confidence = _number(a.get("confidence", 0.95), "analysis.confidence")
+    if not 0.0 < confidence < 1.0:
+        _fail(f"analysis.confidence = {confidence!r}: expected a level in (0, 1), e.g. 0.95")
+    return dict(sensitivity=kind, levels=levels, resamples=resamples,
+                confidence=confidence)
 
 
 def _check_value(key, value, table, where):
@@ -376,12 +432,18 @@ def sample_quality(cfg: SweepConfig) -> dict:
     """The continuous sample's centred L2 discrepancy (scipy.stats.qmc.discrepancy, "CD"; lower is more uniform;
     a Latin hypercube or a scrambled Sobol' sequence of the same size is well below a uniform random draw), for
     run.json. Computed up to :data:`DISCREPANCY_MAX` samples (its cost grows with n^2)."""
-    k = len(cfg.ranges)
-    out = dict(method=cfg.method, samples=cfg.samples if k else 0, dimensions=k,
+    k = len(sensitivity.factors(cfg) if cfg.sensitivity else cfg.ranges)
+    out = dict(method=f"salib-{cfg.sensitivity}" if cfg.sensitivity else cfg.method,
+               samples=(cfg.count() if cfg.sensitivity else cfg.samples) if k else 0, dimensions=k,
                scramble=cfg.scramble if cfg.method in QMC else None, optimization=cfg.optimization,
                discrepancy_kind="CD (centred L2), scipy.stats.qmc.discrepancy", discrepancy=None)
     if k == 0:
         out["discrepancy_note"] = "no continuous ranges"
+    elif cfg.sensitivity:           # every factor, the discrete ones at their unit coordinates
+        u = sensitivity.unit_sample(cfg)
+        if len(u) <= DISCREPANCY_MAX:
+            from scipy.stats import qmc
+            out["discrepancy"] = float(qmc.discrepancy(np.clip(u, 0.0, 1.0), method="CD"))
     elif cfg.samples > DISCREPANCY_MAX:
         out["discrepancy_note"] = f"not computed above {DISCREPANCY_MAX} samples (its cost grows with n^2)"
     else:
@@ -392,11 +454,14 @@ def sample_quality(cfg: SweepConfig) -> dict:
 
 def variations(cfg: SweepConfig, lo: int = 0, hi: int | None = None) -> list[dict]:
     """Designs ``lo`` .. ``hi`` of the sweep (variation dicts: dotted path or choice -> value), built without the
-    others, so that a chunk's designs are generated where the chunk runs. Deterministic for a seed and independent
+    others, so that a chunk's designs are generated where the chunk runs. A sensitivity sweep's designs are the
+    rows of SALib's sample (:func:`hydrojax.sweep.sensitivity.variations`), nothing crossed. Deterministic for a seed and independent
     of the order the keys are written in (sorted: a config read back from JSON gives the same designs). Order: the
     discrete combinations (grid, then choices, the last key fastest), each with every continuous sample."""
     n = cfg.count()
     hi = n if hi is None else min(hi, n)
+    if cfg.sensitivity:
+        return sensitivity.variations(cfg, lo, hi)
     keys = sorted(cfg.ranges)
     n_cont = cfg.samples if keys else 1
     discrete = [(k, cfg.grid[k]) for k in sorted(cfg.grid)] + [(k, cfg.choices[k]) for k in sorted(cfg.choices)]

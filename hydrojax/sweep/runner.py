@@ -442,7 +442,8 @@ def config_json(cfg: SweepConfig) -> dict:
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
                 dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
-                screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization)
+                screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization,
+                sensitivity=cfg.sensitivity, levels=cfg.levels, resamples=cfg.resamples, confidence=cfg.confidence)
 
 
 def config_from_json(d: dict) -> SweepConfig:
