@@ -278,7 +278,12 @@ def stack_designs(designs) -> Design:
     structs = {jax.tree_util.tree_structure(d) for d in designs}
     if len(structs) != 1:
         raise ValueError("designs differ in static settings (loss model, tables' grids, ...) and cannot share a batch")
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *designs)
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(designs)):    # inside jit / grad
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *designs)
+    # on the host: one transfer of every leaf, stacked by numpy, one device array per leaf (stacking each leaf's
+    # scalars with jnp.stack dispatched ~300,000 small operations for a 512-design chunk: 5 s, against 0.4 s)
+    host = jax.device_get(designs)
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *host)
 
 
 def unstack_designs(batch: Design) -> list[Design]:

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 from SALib.analyze import morris as salib_morris
 
+from hydrojax.metrics import FLAGS
 from hydrojax.sweep import sensitivity
 from hydrojax.sweep.config import ConfigError, load_config, variations
 
@@ -112,11 +113,16 @@ def test_morris_effects_are_exact_for_a_linear_function_and_match_salib_on_range
 def test_a_design_without_a_value_drops_its_block_and_an_unfinished_sweep_is_refused(tmp_path):
     cfg = write(tmp_path, 'sensitivity = "sobol"', 16)
     y = unit_inputs(cfg) @ np.array([1.0, 2.0, 3.0])
-    df = frame(cfg, **{"combined.mpg_label": y, "accel.t_0_60_s": y})
-    df.loc[7, "status"] = "diverged"                            # in block 1 (rows 5..9)
-    df.loc[12, "accel.t_0_60_s"] = np.nan                       # in block 2, one metric only
-    t = sensitivity.analyze(cfg, df).set_index("metric")
-    assert (t.loc["combined.mpg_label", "used"] == 15).all() and (t.loc["accel.t_0_60_s", "used"] == 14).all()
+    df = frame(cfg, **{"combined.mpg_label": y, "accel.t_0_30_s": y, "udds.flags": 0, "hwfet.flags": 0,
+                       "accel.flags": 0})
+    df.loc[7, "hwfet.flags"] = FLAGS["out_of_bounds"]           # block 1 (rows 5..9): combined from hwfet lost
+    df.loc[12, "accel.t_0_30_s"] = np.inf                       # block 2: one metric only
+    df.loc[3, "accel.flags"] = FLAGS["target_not_reached"]      # 60 mph not reached: its 0-30 still counts
+    df.loc[17, "status"] = "invalid"                            # block 3: a rule-breaking design has no value
+    t = sensitivity.analyze(cfg, df, metrics=["combined.mpg_label", "accel.t_0_30_s"]).set_index("metric")
+    assert (t.loc["combined.mpg_label", "used"] == 14).all() and (t.loc["accel.t_0_30_s", "used"] == 14).all()
+    t = sensitivity.analyze(cfg, df, metrics=["accel.t_0_30_s"])
+    assert list(t.metric.unique()) == ["accel.t_0_30_s"]
     assert (t["total"] == 16).all()
     with pytest.raises(ValueError, match="not finished"):
         sensitivity.analyze(cfg, df.drop(index=3))
@@ -131,6 +137,8 @@ def test_a_design_without_a_value_drops_its_block_and_an_unfinished_sweep_is_ref
     ('sensitivity = "morris"\nresamples = 2', "", "analysis.resamples = 2"),
     ('sensitivity = "morris"\nconfidence = 1.5', "", "analysis.confidence = 1.5"),
     ('sensitivity = "morris"\nbogus = 1', "", "bogus"),
+    ('sensitivity = "morris"\nmetrics = ["accel.t_0_90_s"]', "", "analysis.metrics[0] = 'accel.t_0_90_s'"),
+    ('sensitivity = "morris"\nmetrics = "udds.mpg_raw"', "", "analysis.metrics = 'udds.mpg_raw'"),
     ('sensitivity = "morris"', 'method = "lhs"\n', "variations.method: not with analysis.sensitivity"),
     ('sensitivity = "morris"', "", "variations.grid.'power.p_threshold' = [40000.0]: one value is not a factor"),
     ('sensitivity = "morris"', "", 'run.fidelity = \\"screen\\"'),

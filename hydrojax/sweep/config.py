@@ -45,6 +45,7 @@ Schema (README "Sweep configs" has an example)::
                                        # is SALib's (no variations.method) and variations.samples its base size N:
                                        # sobol N (k + 2) designs for k factors (N a power of two), morris N (k + 1).
                                        # Writes sensitivity.csv and sensitivity.png; run.fidelity not "screen"
+    metrics = ["combined.mpg_label"]   # the metrics analysed (default: the objectives)
     levels = 4                         # morris: grid levels
     resamples = 1000                   # bootstrap resamples of the confidence intervals
     confidence = 0.95
@@ -79,7 +80,7 @@ __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations"
 
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
             "tune", "analysis"}
-ANALYSIS_KEYS = {"sensitivity", "levels", "resamples", "confidence"}
+ANALYSIS_KEYS = {"sensitivity", "metrics", "levels", "resamples", "confidence"}
 VAR_KEYS = {"method", "samples", "seed", "scramble", "optimization", "ranges", "grid", "choices"}
 METHODS = ("lhs", "sobol", "halton", "random", "grid")
 QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # method -> scipy.stats.qmc engine
@@ -123,6 +124,7 @@ class SweepConfig:
     levels: int = 4                    # morris: grid levels
     resamples: int = 1000              # bootstrap resamples of the confidence intervals
     confidence: float = 0.95           # their level
+    analysis_metrics: list = field(default_factory=list)   # the metrics analysed (empty: the objectives)
     raw: dict = field(default_factory=dict)
 
     @property
@@ -311,6 +313,8 @@ def load_config(path: str) -> SweepConfig:
     neighbours = run.get("screen_neighbours", 32)
     if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 0:
         _fail(f"run.screen_neighbours = {neighbours!r}: expected a non-negative integer")
+    for i, m in enumerate(analysis["analysis_metrics"]):
+        _check_metric(m, scen_names, f"analysis.metrics[{i}]")
     if analysis["sensitivity"] and fidelity == "screen":
         _fail("analysis.sensitivity with run.fidelity = \"screen\": the indices need every design on one model "
               "(\"quasi_static\" or \"dynamic\")")
@@ -363,7 +367,10 @@ def _analysis(cfg) -> dict:
     confidence = _number(a.get("confidence", 0.95), "analysis.confidence")
     if not 0.0 < confidence < 1.0:
         _fail(f"analysis.confidence = {confidence!r}: expected a level in (0, 1), e.g. 0.95")
-    return dict(sensitivity=kind, levels=levels, resamples=resamples,
+    metrics = a.get("metrics", [])
+    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics) or len(set(metrics)) < len(metrics):
+        _fail(f"analysis.metrics = {metrics!r}: expected a list of distinct metric names ('<scenario>.<metric>')")
+    return dict(sensitivity=kind, analysis_metrics=metrics, levels=levels, resamples=resamples,
                 confidence=confidence)
 
 

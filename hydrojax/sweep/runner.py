@@ -123,10 +123,12 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios, fidelity):
     import jax.numpy as jnp
 
     import hydrojax as hj
+    from ..simulate import batched
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     per_scen = {}
+    batch = batched(designs)                    # stacked once for every scenario
     for name, sc in scenarios:
-        per_scen[name], _ = hj.simulate(sc, designs, dtype=dtype, **_model(cfg, sc, designs, fidelity))
+        per_scen[name], _ = hj.simulate(sc, batch, dtype=dtype, **_model(cfg, sc, designs, fidelity))
     if cfg.handling:
         per_scen["handling"] = _handling(cfg, designs)
     ran = "quasi_static" if "model" in _model(cfg, scenarios[0][1], designs, fidelity) else "dynamic"
@@ -443,7 +445,7 @@ def config_json(cfg: SweepConfig) -> dict:
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
                 dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
                 screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization,
-                sensitivity=cfg.sensitivity, levels=cfg.levels, resamples=cfg.resamples, confidence=cfg.confidence)
+                sensitivity=cfg.sensitivity, analysis_metrics=cfg.analysis_metrics, levels=cfg.levels, resamples=cfg.resamples, confidence=cfg.confidence)
 
 
 def config_from_json(d: dict) -> SweepConfig:

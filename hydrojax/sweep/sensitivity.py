@@ -15,8 +15,11 @@ Every varied input is a factor, uniform over its range: a ``variations.ranges`` 
   computed as ``SALib.analyze.morris`` does but over each step's real change of position (:func:`_morris`).
   Morris (1991), Campolongo et al. (2007).
 
-A design that did not run ok has no value; its whole block (sobol) or trajectory (morris) is dropped, so the
-estimators keep their structure, and the report says how many were dropped. Indices are of each objective's value
+A design without a value of a metric (:func:`valid`: not finite, diverged or out of bounds in that metric's
+scenarios) drops its whole block (sobol) or trajectory (morris) from that metric's analysis, so the estimators keep
+their structure; the indices are then those of the kept blocks' region, and the report says how many were dropped.
+A metric that is infinite over part of the space (0-60 where a design's top speed is under 60 mph) is better
+analysed through one defined everywhere (0-30). Indices are of each objective's value
 over the whole sampled space, constraints ignored: filtering on a constraint would make the factors dependent.
 """
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from ..fileio import pyplot, save_figure
+from ..metrics import FLAGS
 
 KINDS = ("sobol", "morris")
 SOBOL_COLUMNS = ("metric", "input", "rank", "S1", "S1_conf", "ST", "ST_conf", "used", "total")
@@ -115,13 +119,27 @@ def _morris(x, y, size, resamples, confidence, seed) -> dict:
                                                                         for e in ee]))
 
 
+def valid(designs: pd.DataFrame, metric: str) -> np.ndarray:
+    """Rows whose ``metric`` is a result: finite, and every scenario it comes from (``combined``: udds and hwfet)
+    neither diverged nor left the physical bounds (``<scenario>.flags``). A design that could not follow a trace or
+    reach 60 mph keeps its other scenarios' values; a rule-breaking design has none."""
+    y = pd.to_numeric(designs[metric], errors="coerce").to_numpy(float)
+    ok = np.isfinite(y) & (designs["status"] != "invalid").to_numpy()
+    scen = metric.split(".")[0]
+    for s in ("udds", "hwfet") if scen == "combined" else (scen,):
+        if f"{s}.flags" in designs:
+            flags = pd.to_numeric(designs[f"{s}.flags"], errors="coerce").fillna(FLAGS["nan_inf"]).astype(int)
+            ok &= (flags.to_numpy() & (FLAGS["nan_inf"] | FLAGS["out_of_bounds"])) == 0
+    return ok
+
+
 def analyze(cfg, results: pd.DataFrame, metrics=None, resamples=None) -> pd.DataFrame:
     """The indices of each metric (default: the objectives) from a finished sweep's rows (``results.csv``: the
     ``design`` rows, by ``design_id``), one row per metric and factor, ranked by ST (sobol) or mu* (morris)
     within each metric. Columns :data:`SOBOL_COLUMNS` or :data:`MORRIS_COLUMNS`; ``used`` / ``total`` count the
     blocks or trajectories with a value for every design."""
     from SALib.analyze import sobol
-    metrics = [o["metric"] for o in cfg.objectives] if metrics is None else metrics
+    metrics = metrics or cfg.analysis_metrics or [o["metric"] for o in cfg.objectives]
     names, n, size = factors(cfg), count(cfg), block(cfg)
     designs = results[results["kind"] == "design"]
     index = designs["design_id"].astype(str).str[1:].astype(int)          # runner.design_id's inverse
@@ -131,11 +149,11 @@ def analyze(cfg, results: pd.DataFrame, metrics=None, resamples=None) -> pd.Data
         raise ValueError(f"sensitivity: {len(missing)} of the {n} designs have no row (e.g. design {missing[0]}): "
                          f"the sweep is not finished")
     ids = np.arange(n)
-    ok = (designs.loc[ids, "status"] == "ok").to_numpy()
+    designs = designs.loc[ids]
     rows = []
     for m in metrics:
-        y = pd.to_numeric(designs.loc[ids, m], errors="coerce").to_numpy(float)
-        good = (ok & np.isfinite(y)).reshape(-1, size).all(axis=1)
+        y = pd.to_numeric(designs[m], errors="coerce").to_numpy(float)
+        good = valid(designs, m).reshape(-1, size).all(axis=1)
         keep = np.repeat(good, size)
         used = int(good.sum())
         base = dict(metric=m, used=used, total=cfg.samples)
@@ -170,10 +188,14 @@ def figure(out_dir: str, table: pd.DataFrame, kind: str, name: str, confidence: 
     plt = pyplot()
     metrics = list(dict.fromkeys(table["metric"]))
     k = int(table["input"].nunique())
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.6 * len(metrics), 0.9 + 0.38 * k), squeeze=False)
+    ncols = min(3, len(metrics))
+    nrows = -(-len(metrics) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.6 * ncols, (0.9 + 0.38 * k) * nrows), squeeze=False)
+    for ax in axes.flat[len(metrics):]:
+        ax.axis("off")
     a, b = (("ST", "S1"), ("mu_star", "sigma"))[kind == "morris"]
     labels = dict(ST="total index ST", S1="first-order index S1", mu_star="mu* (per whole range)", sigma="sigma")
-    for ax, m in zip(axes[0], metrics):
+    for ax, m in zip(axes.flat, metrics):
         t = table[table["metric"] == m].sort_values("rank", ascending=False)    # the most important on top
         pos = np.arange(len(t))
         ax.barh(pos + 0.2, t[a].astype(float), 0.4, xerr=t[f"{a}_conf"].astype(float), color="C0",
@@ -207,13 +229,17 @@ def section(table: pd.DataFrame, kind: str, confidence: float) -> list[str]:
               "curvature); mu is signed. ")
              + f"Intervals: {confidence:.0%} bootstrap half-widths (`sensitivity.csv` has every value). Every varied "
                "input is a factor, uniform over its range or its listed values; constraints are ignored (the "
-               "indices describe the metric over the whole sampled space).", ""]
+               "indices describe the metric over the whole sampled space). The indices are shares of the variance "
+               "over these ranges: widening an input's range raises its share.", ""]
     for m, t in table.groupby("metric", sort=False):
         used, total = int(t["used"].iloc[0]), int(t["total"].iloc[0])
         unit = "base samples" if sobol else "trajectories"
         lines += [f"### `{m}`", ""]
         if used < total:
-            lines += [f"{total - used} of {total} {unit} dropped (a design without an ok value in them).", ""]
+            lines += [f"{total - used} of {total} {unit} dropped: a design in each has no value of this metric "
+                      f"(not finite, diverged or out of bounds). The indices are those of the kept {unit}' region"
+                      + (", which is not the whole sampled space: read them with care." if total - used > 0.1 * total
+                         else "."), ""]
         key = "ST" if sobol else "mu_star"
         vals = t[key].astype(float).to_numpy()
         if not np.isfinite(vals).any():
@@ -222,8 +248,9 @@ def section(table: pd.DataFrame, kind: str, confidence: float) -> list[str]:
         if sobol:
             s1 = float(np.nansum(t["S1"].astype(float)))
             lines += [f"The first-order indices sum to {s1:.2f}"
-                      + (" (the inputs act mostly alone)" if s1 >= 0.8 else " (interactions carry "
-                         f"{1 - s1:.0%} of the variance)") + f"; the largest total index is `{t['input'].iloc[0]}`'s "
+                      + (" (over 1 by the estimators' error: the inputs act mostly alone)" if s1 > 1.0 else
+                         " (the inputs act mostly alone)" if s1 >= 0.8 else
+                         f" (interactions carry about {1 - s1:.0%} of the variance)") + f"; the largest total index is `{t['input'].iloc[0]}`'s "
                       f"({t['ST'].iloc[0]:.3f}). Inputs whose ST interval reaches zero are not distinguishable from "
                       f"no effect at this sample size: "
                       + (", ".join(f"`{i}`" for i, s, c in zip(t["input"], t["ST"], t["ST_conf"]) if s - c <= 0)
