@@ -152,7 +152,7 @@ def clean_run(tmp_path_factory, cycles):
 @pytest.mark.slow
 def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
     cfg, out, traces = clean_run
-    for f in ("results.csv", "pareto.csv", "report.md", "pareto.png", "run.json"):
+    for f in ("results.csv", "pareto.csv", "report.md", "report.html", "pareto.png", "run.json"):
         assert (out / f).exists(), f
     df = pd.read_csv(out / "results.csv")
     assert len(df) == 6 + 2 and set(df.kind) == {"design", "paper", "conventional"}
@@ -363,6 +363,7 @@ def test_a_sensitivity_sweep_writes_its_indices_from_its_own_results(tmp_path, c
     report = (out / "report.md").read_text()
     assert "## Global sensitivity" in report and "![sensitivity](sensitivity.png)" in report
     assert (out / "sensitivity.png").stat().st_size > 0
+    assert "id='sensitivity-json'" in (out / "report.html").read_text()
 
 
 @pytest.mark.slow

@@ -1,7 +1,10 @@
 """The sweep report (hydrojax.sweep.report) on a synthetic results frame: files written, the front table, the paper
 design's rank and distance (checked against hydrojax.sweep.pareto), counts by status, determinism, and the edge
 cases a sweep produces (NaN metrics, CSV round trip, no front, categorical colouring)."""
+import base64
+import json
 import re
+from html.parser import HTMLParser
 
 import numpy as np
 import pandas as pd
@@ -64,7 +67,7 @@ def test_write_report(tmp_path):
     vals, feas, front = _front(df)
     assert 2 <= front.sum() < 20
     files = write_report(str(tmp_path), df, _config(), front)
-    assert files == ["pareto.png", "effects.png", "report.md"]
+    assert files == ["pareto.png", "effects.png", "report.md", "report.html"]
     for f in files:
         assert (tmp_path / f).stat().st_size > 1000 if f.endswith(".png") else (tmp_path / f).exists()
         if f.endswith(".png"):
@@ -124,7 +127,7 @@ def test_report_after_csv_round_trip_with_categorical_colour(tmp_path):
     md = (tmp_path / "out" / "report.md").read_text()
     table = md.split("## The Pareto front")[1].split("##")[0]
     assert sorted(re.findall(r"`(d\d{4})`", table)) == sorted(df["design_id"][front])
-    assert files[-1] == "report.md"
+    assert files[-2:] == ["report.md", "report.html"]
 
 
 def test_report_without_front_or_references(tmp_path):
@@ -133,7 +136,7 @@ def test_report_without_front_or_references(tmp_path):
     df["status"] = "could not follow"
     files = write_report(str(tmp_path), df, dict(name="empty", objectives=OBJECTIVES, constraints=[], varied=[],
                                                  color_by=None), np.zeros(len(df), bool))
-    assert files == ["pareto.png", "report.md"]
+    assert files == ["pareto.png", "report.md", "report.html"]
     md = (tmp_path / "report.md").read_text()
     assert "no front" in md and "Paper design**: not in the results" in md
 
@@ -141,3 +144,56 @@ def test_report_without_front_or_references(tmp_path):
 def test_mask_length_is_checked(tmp_path):
     with pytest.raises(ValueError, match="pareto_mask"):
         write_report(str(tmp_path), _results(), _config(), np.zeros(3, bool))
+
+
+def _figure(page: str, fid: str) -> dict:
+    """A figure's JSON from report.html (its ``<script type="application/json" id="<fid>-json">`` block)."""
+    m = re.search(rf"<script type='application/json' id='{fid}-json'>(.*?)</script>", page, flags=re.S)
+    return json.loads(m.group(1))
+
+
+def _array(v):
+    """A plotly JSON array: a list, or plotly 6's typed-array form {dtype, bdata}."""
+    if isinstance(v, dict):
+        return np.frombuffer(base64.b64decode(v["bdata"]), dtype=np.dtype(v["dtype"]))
+    return np.asarray(v)
+
+
+class _Resources(HTMLParser):
+    """Every src/href attribute, every tag name."""
+
+    def __init__(self):
+        super().__init__()
+        self.urls, self.tags = [], set()
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.add(tag)
+        self.urls += [v for k, v in attrs if k in ("src", "href") and v]
+
+
+def test_report_html_holds_every_feasible_design_and_loads_nothing_from_elsewhere(tmp_path):
+    df = _results()
+    _, feas, front = _front(df)
+    write_report(str(tmp_path), df, _config(), front)
+    page = (tmp_path / "report.html").read_text()
+    pareto = _figure(page, "pareto")
+    ids = {t["name"].split(" (")[0]: [row[0] for row in t["customdata"]] for t in pareto["data"]}
+    assert sorted(ids["meets every constraint"]) == sorted(df["design_id"][feas])
+    assert sorted(ids["Pareto front"]) == sorted(df["design_id"][front])
+    assert ids["paper design"] == ["paper"] and ids["conventional truck"] == ["conventional"]
+    trace = next(t for t in pareto["data"] if t["name"].startswith("meets every constraint"))
+    rows = df.set_index("design_id").loc[ids["meets every constraint"]]
+    np.testing.assert_allclose(_array(trace["x"]), rows["accel.t_0_60_s"])        # each point where it belongs
+    np.testing.assert_allclose(_array(trace["y"]), rows["combined.mpg_label"])
+    assert "wheel_pm.displacement" in trace["hovertemplate"] and "layout" in trace["hovertemplate"]
+    lines = _figure(page, "parallel")["data"][0]
+    assert len(_array(lines["dimensions"][0]["values"])) == feas.sum()
+    assert _array(lines["line"]["color"]).sum() == front.sum()
+    # self-contained: plotly.js inline, no resource from another host (a relative link to show_<id>/ is local)
+    res = _Resources()
+    res.feed(page)
+    assert "Plotly.newPlot" in page and len(page) > 1_000_000                    # the library is in the page
+    assert not [u for u in res.urls if re.match(r"^(https?:)?//", u)], res.urls
+    assert not res.tags & {"link", "iframe", "img", "object", "embed"}
+    assert not re.search(r"<script[^>]+src=", page)
+    assert "python -m hydrojax.sweep show" in page and "d0" in page.split("The front's designs")[1]

@@ -118,7 +118,7 @@ def _check_size(cfg, n, limit):
 
 def run(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.sweep", description="Run a design sweep (TOML config) "
-                                 "and write results.csv, pareto.csv, report.md, pareto.png and run.json.")
+                                 "and write results.csv, pareto.csv, report.md, report.html, pareto.png and run.json.")
     ap.add_argument("config", help="sweep config (TOML); see the README's 'Sweep configs'")
     ap.add_argument("--out", help="output folder (default reports/sweeps/<name>/ under the working directory)")
     g = ap.add_mutually_exclusive_group()
@@ -290,7 +290,7 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     dump_json(os.path.join(out, "run.json"), run_info)
     print(f"done in {elapsed:.0f} s: {int(designs.sum())} designs ({int((ok & designs.to_numpy()).sum())} ok), "
           f"{int(front.sum())} on the front; wrote {out}/results.csv, pareto.csv, "
-          f"{'sensitivity.csv, ' if cfg.sensitivity else ''}report.md, "
+          f"{'sensitivity.csv, ' if cfg.sensitivity else ''}report.md, report.html, "
           f"{', '.join(f for f in files if f.endswith('.png'))}, run.json")
     return 0
 

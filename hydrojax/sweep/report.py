@@ -20,6 +20,7 @@ import pandas as pd
 
 from ..fileio import pyplot, save_figure, write_atomic as _write_atomic
 from . import sensitivity
+from .html import write_html
 from .pareto import distance_to_front, dominated_by, non_dominated, rank_of
 
 __all__ = ["write_report", "constraint_ok", "FRONT_ROWS"]
@@ -566,8 +567,9 @@ def render_md(sw: _Sweep, figures: list[str], extra=()) -> str:
 
 
 def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> list[str]:
-    """Write ``pareto.png``, ``effects.png`` (when something is varied), ``sensitivity.png`` (with ``indices``) and
-    ``report.md`` into ``out_dir``; return their file names (figures first). ``pareto_mask``: bool per row of
+    """Write ``pareto.png``, ``effects.png`` (when something is varied), ``sensitivity.png`` (with ``indices``),
+    ``report.md`` and ``report.html`` (:mod:`hydrojax.sweep.html`) into ``out_dir``; return their file names
+    (figures first). ``pareto_mask``: bool per row of
     ``results`` (front rows), or ``None`` to compute it here with :func:`hydrojax.sweep.pareto.non_dominated` over
     the feasible designs. ``indices``: :func:`hydrojax.sweep.sensitivity.analyze`'s table, with ``config``'s
     ``sensitivity`` (its kind) and ``confidence``."""
@@ -582,4 +584,5 @@ def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None,
         figures.append(sensitivity.figure(out_dir, indices, kind, sw.name, level))
         extra = sensitivity.section(indices, kind, level)
     _write_atomic(os.path.join(out_dir, "report.md"), render_md(sw, figures, extra))
-    return figures + ["report.md"]
+    page = write_html(out_dir, sw, indices, config.get("sensitivity"))
+    return figures + ["report.md", page]
