@@ -141,10 +141,12 @@ def _paper_design(layout: str, loss_set: str, chassis: str, precision: str) -> D
     return resolve(d)
 
 
-def from_values(values: dict, engine=None) -> Design:
+def from_values(values: dict, engine=None, wheel_pm_table=None, pump_table=None, tire=None) -> Design:
     """The resolved design a config names: the paper design of its categorical choices (``layout``, ``loss_set``,
-    ``chassis``; :data:`hydrojax.configs.CATEGORICAL`), ``engine`` (user maps) if given, then the dotted-path
-    ``values``; every derived default the values do not set follows its parents (sweeps and ``hydrojax.tune``)."""
+    ``chassis``; :data:`hydrojax.configs.CATEGORICAL`), the user's data if given (``engine`` maps; a
+    ``LossTable`` for the wheel machines or the engine pump, which then use the table loss model; a tyre file's
+    coefficients, ``tire`` a TireParams), then the dotted-path ``values``; every derived default the values do not
+    set follows its parents (sweeps and ``hydrojax.tune``)."""
     merged = dict(values)
     layout = merged.pop("layout", "4WD")
     loss_set = merged.pop("loss_set", "pourmovahed_uw")
@@ -152,6 +154,11 @@ def from_values(values: dict, engine=None) -> Design:
     d = paper_design(layout, loss_set, chassis)
     if engine is not None:
         d = d.replace(engine=engine)
+    for name, table in (("wheel_pm", wheel_pm_table), ("pump", pump_table)):
+        if table is not None:
+            d = d.replace(**{name: getattr(d, name).replace(loss_model="table", table=table)})
+    if tire is not None:
+        d = d.replace(**{"vehicle.tire": d.vehicle.tire.replace(**{k: getattr(tire, k) for k in ty.FILE_FIELDS})})
     unset = {p: None for p in DERIVED if p not in merged}
     if layout == "FWD-110" and "wheel_pm.displacement" not in merged:
         merged["wheel_pm.displacement"] = float(d.wheel_pm.displacement)

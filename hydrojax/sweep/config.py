@@ -11,6 +11,10 @@ Schema (README "Sweep configs" has an example)::
     layout = "4WD"                     # categorical base choices: layout (4WD | FWD | FWD-110), loss_set, chassis
     [data]                             # optional user data files
     engine_map = "my_map.csv"          # speed_rpm,torque_nm,fuel_gps grid; engine_wot = "wot.csv"
+    wheel_pm_map = "pm.csv"            # a supplier's pump/motor efficiency or loss map for the wheel machines
+    pump_map = "pump.csv"              # ... and for the engine pump (hydrojax.components.pump_motor_maps; they
+                                       # then use the table loss model, scaled to each design's displacement)
+    tire = "supplier.tir"              # a PAC2002 tyre property file (hydrojax.components.tire.tire_params_from_tir)
     [variations]
     method = "lhs"                     # lhs | sobol | halton | random | grid (grid: only explicit lists);
                                        # lhs, sobol, halton: scipy.stats.qmc, scrambled; random: uniform
@@ -89,7 +93,7 @@ DISCREPANCY_MAX = 16384     # samples up to which run.json's centred L2 discrepa
 SCEN_KEYS = {"cycles", "acceleration", "handling"}
 RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity", "screen_neighbours"}
 FIDELITIES = ("dynamic", "quasi_static", "screen")
-DATA_KEYS = {"engine_map", "engine_wot"}
+DATA_KEYS = {"engine_map", "engine_wot", "wheel_pm_map", "pump_map", "tire"}
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
 
@@ -404,13 +408,15 @@ def _check_metric(metric, scen_names, key):
 
 def _check_data(data):
     from ..components import engine as eng
-    try:
-        if "engine_map" in data:
-            eng.load_map_csv(data["engine_map"])
-        if "engine_wot" in data:
-            eng.load_wot_csv(data["engine_wot"])
-    except (ValueError, OSError) as e:
-        _fail(f"data: {e}")
+    from ..components import tire as ty
+    from ..components.pump_motor_maps import load_map_csv
+    loaders = dict(engine_map=eng.load_map_csv, engine_wot=eng.load_wot_csv, wheel_pm_map=load_map_csv,
+                   pump_map=load_map_csv, tire=ty.tire_params_from_tir)
+    for key in sorted(data):
+        try:
+            loaders[key](data[key])
+        except (ValueError, KeyError, OSError) as e:
+            _fail(f"data.{key}: {e}")
 
 
 @functools.lru_cache(maxsize=2)

@@ -37,10 +37,31 @@ def build_design(cfg: SweepConfig, variation: dict):
     """The resolved design for one variation (:func:`hydrojax.design.from_values`): the paper design of the chosen
     layout, loss set and chassis, the config's data files and base overrides, then the variation; derived defaults
     follow their parents unless set explicitly."""
-    from ..components import engine as eng
     from ..design import from_values
-    engine = eng.engine_params(cfg.data.get("engine_map"), cfg.data.get("engine_wot")) if cfg.data else None
-    return from_values({**cfg.base, **variation}, engine)
+    return from_values({**cfg.base, **variation}, **_user_data(tuple(sorted(cfg.data.items())), _x64()))
+
+
+def _x64() -> bool:
+    import jax
+    return bool(jax.config.jax_enable_x64)
+
+
+@functools.lru_cache(maxsize=4)
+def _user_data(items, x64) -> dict:
+    """``from_values``' data arguments from the config's [data] files, read once per process and precision."""
+    from ..components import engine as eng
+    from ..components import tire as ty
+    from ..components.pump_motor_maps import load_map_csv
+    data = dict(items)
+    out = {}
+    if "engine_map" in data or "engine_wot" in data:
+        out["engine"] = eng.engine_params(data.get("engine_map"), data.get("engine_wot"))
+    for key, arg in (("wheel_pm_map", "wheel_pm_table"), ("pump_map", "pump_table")):
+        if key in data:
+            out[arg] = load_map_csv(data[key])
+    if "tire" in data:
+        out["tire"] = ty.tire_params_from_tir(data["tire"])
+    return out
 
 
 def _scenarios(cfg: SweepConfig):
