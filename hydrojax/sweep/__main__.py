@@ -50,13 +50,17 @@ QUASI_STATIC_STEP_COST = 1.1
 
 
 SCREEN_FRONT = 16            # the front size a screen's estimate assumes (the paper sweep's: 10 designs)
+# Host time per design outside the compiled run: building it (mass model, derived defaults) 4.5 ms, its rules 0.7 ms,
+# stacking 0.9 ms (cProfile of a 512-design chunk of sweeps/sensitivity.toml, 2-core CPU). It is a third of a
+# quasi-static sweep's time, a few per cent of a dynamic one's.
+HOST_S_PER_DESIGN = 0.006
 
 
 def _estimate(cfg, n):
     """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`), the
     quasi-static scenarios' at their longer steps (:data:`QUASI_STATIC_STEP_COST`); a screen adds its dynamic
-    re-runs (:data:`SCREEN_FRONT` plus ``run.screen_neighbours`` designs). Returns (s, the
-    overall design-s/s it assumes)."""
+    re-runs (:data:`SCREEN_FRONT` plus ``run.screen_neighbours`` designs); every design its host time
+    (:data:`HOST_S_PER_DESIGN`). Returns (s, the overall design-s/s it assumes)."""
     import hydrojax as hj
     from ..models.quasi_static import DT
     scen = [(hj.drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
@@ -71,6 +75,7 @@ def _estimate(cfg, n):
         sim = padded * cost + (padded_rerun + 2) * seconds / REFERENCE_RATE
     else:
         sim = (padded + 2) * cost
+    sim += n * HOST_S_PER_DESIGN
     return sim + 15.0 * len(cfg.scenario_names), n * seconds / max(sim, 1e-12)
 
 
