@@ -243,6 +243,18 @@ def test_show_and_dry_run(clean_run, tmp_path, capsys):
     assert main(["show", str(out), "--design", "d00001", "--out", str(tmp_path / "show")]) == 0
     assert sorted(os.listdir(tmp_path / "show")) == [".hydrojax-output", "hwfet60.png", "udds60.png"]
     assert main(["show", str(out), "--design", "d99999"]) == 2
+    # --front: every front design's histories into the sweep folder (a copy here), report.html then links them
+    import shutil
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    before = (copy / "report.html").read_text()
+    front = sorted(pd.read_csv(copy / "pareto.csv").design_id)
+    assert main(["show", str(copy), "--front", "--out", str(tmp_path / "x")]) == 2       # --out: one design only
+    assert main(["show", str(copy), "--front"]) == 0
+    page = (copy / "report.html").read_text()
+    for i in front:
+        assert sorted(os.listdir(copy / f"show_{i}")) == [".hydrojax-output", "hwfet60.png", "udds60.png"]
+        assert f'href="show_{i}/udds60.png"' in page and f"--design {i}<" in before and f"--design {i}<" not in page
     assert main([cfg, "--dry-run"]) == 0
     assert "6 designs" in capsys.readouterr().out
 

@@ -2,7 +2,7 @@
 
     python -m hydrojax.sweep sweeps/quick.toml [--out DIR] [--resume | --force] [--dry-run] [--cache DIR]
                                                [--scheduler tcp://HOST:PORT | local:N] [--max-designs N]
-    python -m hydrojax.sweep show OUT --design ID [--out DIR]
+    python -m hydrojax.sweep show OUT --design ID [--out DIR] | --front
 
 The output folder is marked as hydrojax output (``.hydrojax-output``, written first); ``--force`` deletes only a
 marked or empty folder, ``--resume`` continues only a folder of this hydrojax version and config.
@@ -269,9 +269,7 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     from .runner import _write_atomic
     _write_atomic(os.path.join(out, "results.csv"), df_out.to_csv(index=False))
     _write_atomic(os.path.join(out, "pareto.csv"), df_out[front].to_csv(index=False))
-    report_cfg = dict(name=cfg.name, objectives=cfg.objectives, constraints=cfg.constraints, varied=cfg.varied,
-                      color_by=cfg.color_by, fidelity=cfg.fidelity, screen_neighbours=cfg.screen_neighbours,
-                      sensitivity=cfg.sensitivity, confidence=cfg.confidence)
+    report_cfg = _report_config(cfg)
     indices = None
     if cfg.sensitivity:
         from .sensitivity import analyze
@@ -300,13 +298,25 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     return 0
 
 
+def _report_config(cfg) -> dict:
+    """What the report writers read of a sweep's config."""
+    return dict(name=cfg.name, objectives=cfg.objectives, constraints=cfg.constraints, varied=cfg.varied,
+                color_by=cfg.color_by, fidelity=cfg.fidelity, screen_neighbours=cfg.screen_neighbours,
+                sensitivity=cfg.sensitivity, confidence=cfg.confidence)
+
+
 def show(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.sweep show",
                                  description="Re-run one design of a finished sweep and plot its time histories.")
     ap.add_argument("sweep_dir")
-    ap.add_argument("--design", required=True, help="design id (results.csv design_id, e.g. d00012, paper)")
-    ap.add_argument("--out", help="folder for the plots (default <sweep_dir>/show_<id>/)")
+    which = ap.add_mutually_exclusive_group(required=True)
+    which.add_argument("--design", help="design id (results.csv design_id, e.g. d00012, paper)")
+    which.add_argument("--front", action="store_true", help="every design on the sweep's front, each into "
+                       "<sweep_dir>/show_<id>/, then report.html re-written to link them")
+    ap.add_argument("--out", help="folder for the plots (default <sweep_dir>/show_<id>/; not with --front)")
     args = ap.parse_args(argv)
+    if args.front and args.out:
+        return _fail("--out: not with --front (each design goes to <sweep_dir>/show_<id>/)")
     import json
     path = os.path.join(args.sweep_dir, "sweep_config.json")
     if not os.path.exists(path):
@@ -319,17 +329,35 @@ def show(argv) -> int:
             cfg = config_from_json(json.load(f))
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         return _fail(f"{path!r} is not a sweep config this hydrojax can read ({type(e).__name__}: {e})")
-    out = args.out or os.path.join(args.sweep_dir, f"show_{args.design}")
-    check_output(out)
-    check_writable(out)
+    ids = [args.design]
+    if args.front:
+        import pandas as pd
+        results = os.path.join(args.sweep_dir, "results.csv")
+        if not os.path.exists(results):
+            return _fail(f"{args.sweep_dir!r} has no results.csv (the sweep is not finished)")
+        df = pd.read_csv(results)
+        ids = list(df.loc[df["pareto"].astype(bool) & (df["kind"] == "design"), "design_id"].astype(str))
+        if not ids:
+            return _fail(f"{results!r}: no design is on the front")
+    outs = [args.out or os.path.join(args.sweep_dir, f"show_{i}") for i in ids]
+    for out in outs:                        # every folder checked before the first is written
+        check_output(out)
+        check_writable(out)
     from .show import show_design
-    try:
-        files = show_design(cfg, args.design, out)
-    except KeyError as e:
-        return _fail(str(e.args[0]))
-    except CycleError as e:
-        return _fail(f"{path!r}: {e}")
-    print("wrote " + ", ".join(files))
+    for i, out in zip(ids, outs):
+        try:
+            files = show_design(cfg, i, out)
+        except KeyError as e:
+            return _fail(str(e.args[0]))
+        except CycleError as e:
+            return _fail(f"{path!r}: {e}")
+        print(f"{i}: wrote " + ", ".join(files), flush=True)
+    if args.front:
+        from .report import write_page
+        sens = os.path.join(args.sweep_dir, "sensitivity.csv")
+        indices = pd.read_csv(sens) if cfg.sensitivity and os.path.exists(sens) else None
+        page = write_page(args.sweep_dir, df, _report_config(cfg), df["pareto"].astype(bool).to_numpy(), indices)
+        print(f"re-wrote {os.path.join(args.sweep_dir, page)} with links to the front's histories")
     return 0
 
 

@@ -23,7 +23,7 @@ from . import sensitivity
 from .html import write_html
 from .pareto import distance_to_front, dominated_by, non_dominated, rank_of
 
-__all__ = ["write_report", "constraint_ok", "FRONT_ROWS"]
+__all__ = ["write_report", "write_page", "constraint_ok", "FRONT_ROWS"]
 
 FRONT_ROWS = 20                 # rows of the front table in report.md (pareto.csv has them all)
 REFERENCES = (("paper", "paper design"), ("conventional", "conventional truck"))
@@ -564,6 +564,12 @@ def render_md(sw: _Sweep, figures: list[str], extra=()) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
+
+
+def write_page(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> str:
+    """Write ``report.html`` alone (as :func:`write_report` does; ``show --front`` re-writes it to link the front's
+    histories once drawn)."""
+    return write_html(out_dir, _Sweep(results, config, pareto_mask), indices, config.get("sensitivity"))
 
 
 def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> list[str]:
