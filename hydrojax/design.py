@@ -30,7 +30,7 @@ from .control.allocation import AllocationParams
 from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
-from .params import get_path, is_pytree_dataclass, param, param_rows, pytree_dataclass, replace_paths
+from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
 __all__ = ["Design", "LayoutParams", "HydraulicsParams", "LAYOUTS", "LOSS_SETS", "paper_design", "from_values",

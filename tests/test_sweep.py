@@ -13,7 +13,7 @@ from hydrojax.cycles import load_cycle
 from hydrojax.simulate import TRACE_COUNT
 from hydrojax.sweep import sensitivity
 from hydrojax.sweep.__main__ import main
-from hydrojax.sweep.config import ConfigError, generate, load_config
+from hydrojax.sweep.config import generate, load_config
 from hydrojax.sweep.runner import run_sweep
 
 BASE = """

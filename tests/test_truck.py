@@ -8,7 +8,7 @@ import hydrojax as hj
 from hydrojax.simulate import TRACE_COUNT
 from hydrojax.cycles import CycleError
 from hydrojax.design import resolve
-from hydrojax.units import CC, MPH
+from hydrojax.units import CC
 
 
 @pytest.fixture(scope="module")

@@ -526,7 +526,6 @@ def hp_balance(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels:
     """The HP node's flows (machines, the accessory motor while the engine is off, engine starts and machine spin-ups,
     relief) and both vessels over the step."""
     d = pp.design
-    on = engine.on
     dp_safe = jnp.maximum(nodes.dp_node, 1e5)
     q_aux = (1.0 - engine.firing) * d.engine.accessory_power / (dp_safe * d.hydraulics.accessory_motor_efficiency)
     q_start = (engine.start_acc + cmd.spin_up) / (dp_safe * dt)

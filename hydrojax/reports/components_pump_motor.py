@@ -13,7 +13,7 @@ import numpy as np
 
 from ..components import line
 from ..components import pump_motor as pm
-from ..fileio import save_figure
+from ..fileio import pyplot, save_figure
 from ..units import CC, MPA, RPM
 
 __all__ = ["REFERENCE_POINTS", "X_GRID", "RPM_GRID", "DP_GRID_MPA", "reference_points", "efficiency_grid",
@@ -92,9 +92,7 @@ def line_drops():
 
 def efficiency_figure(path: str) -> str:
     """Write overall-efficiency maps (x vs speed at 17 MPa; both sets, motoring and pumping) to ``path`` (PNG)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     xs, rpm = np.linspace(0.02, 1.0, 50), np.linspace(100.0, 4500.0, 45)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True, sharey=True)
     for i, name in enumerate(("pourmovahed_uw", "manufacturer")):

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from ..devices import use_host_devices
-from ..fileio import save_figure, write_atomic
+from ..fileio import pyplot, save_figure, write_atomic
 
 STEPS = (0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
 AUDIT_TERMS = ("crank_work", "engine_loss", "pump_loss", "pump_out", "pm_loss", "regen", "gear_loss", "tyre_slip",
@@ -152,9 +152,7 @@ def _write_designs(path, variations, dyn, qs):
 
 
 def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     return plt
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from .. import fmvss126 as fm
-from ..fileio import save_figure, write_atomic
+from ..fileio import pyplot, save_figure, write_atomic
 
 COLUMNS = ["chassis", "mass_kg", "k_us_deg_per_g", "controller", "strategy", "mu_road", "driver", "amplitude_deg",
            "direction", "yaw_ratio_1s", "yaw_ratio_175s", "lateral_disp_m", "yaw_stable", "pass",
@@ -454,9 +454,7 @@ def render_md(f: pd.DataFrame, info, presets, auth, closing, tuned=None) -> str:
 
 
 def figures(out_dir, dt, base, a_ref, amplitude_deg, suffix=""):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     import hydrojax as hj
     from ..scenarios import sine_with_dwell

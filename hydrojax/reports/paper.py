@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from ..fileio import save_figure, write_atomic
+from ..fileio import pyplot, save_figure, write_atomic
 from ..devices import use_host_devices
 
 EPA_LABEL = {"udds": 14.0, "hwfet": 18.0}          # 2009-10 F-150 4WD 4.6 L, fueleconomy.gov (SPEC §6)
@@ -95,7 +95,6 @@ def _row(layout, ls, engagement, basis, cycle, mass, m, i, base_raw):
 def table1(dt):
     """Every row of table1.csv: the stock truck (its 2722 kg EPA test weight, and the paper-basis like-for-like mass
     3629/1.2), each hybrid case of :func:`hybrid_cases`."""
-    import hydrojax as hj
     from hydrojax.conventional import conventional_design
     conv = [("conventional", 2722.0), ("conventional-like", PAPER_MASS_KG / 1.2)]
     cases = hybrid_cases()
@@ -311,9 +310,7 @@ def _explain(rows, sens, stock_comb):
 
 
 def fig6(out_dir, dt):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     import hydrojax as hj
     from hydrojax.units import RPM

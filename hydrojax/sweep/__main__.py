@@ -230,7 +230,6 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     cache = compilation_cache(args.cache)
 
     import jax
-    import numpy as np
 
     import hydrojax as hj
     from .pareto import dominance_rank, non_dominated

@@ -10,7 +10,6 @@ command that draws them). Written from the same ``_Sweep`` the markdown report r
 from __future__ import annotations
 
 import html
-import json
 import os
 
 import numpy as np

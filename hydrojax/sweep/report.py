@@ -151,7 +151,7 @@ class _Sweep:
 
 # ---------------------------------------------------------------------------------------------------------- figures
 
-_plt = pyplot
+
 
 
 def _axes_choice(sw: _Sweep):
@@ -180,7 +180,7 @@ def _color_groups(sw: _Sweep, rows: np.ndarray):
 
 
 def _pareto_figure(out_dir, sw: _Sweep) -> str:
-    plt = _plt()
+    plt = pyplot()
     xi, yi = _axes_choice(sw)
     if xi is None:                     # one objective: against the first continuous varied input, else the row
         num = [v for v in sw.varied if sw.numeric_varied[v]]
@@ -265,7 +265,7 @@ def _pareto_figure(out_dir, sw: _Sweep) -> str:
 
 def _effects_figure(out_dir, sw: _Sweep) -> str:
     """Every objective against every varied input (ok designs): one row per objective, up to four inputs a row."""
-    plt = _plt()
+    plt = pyplot()
     params, objs = sw.varied, sw.metrics
     ncols = min(4, len(params))
     blocks = -(-len(params) // ncols)

@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 
-from ..fileio import save_figure, write_marker
+from ..fileio import pyplot, save_figure, write_marker
 from .config import variations
 from .runner import _scenarios, build_design
 
@@ -27,9 +27,7 @@ def _design(cfg, design_id):
 
 
 def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     import hydrojax as hj
     design = _design(cfg, design_id)

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pandas as pd
 
-from ..fileio import save_figure, write_atomic
+from ..fileio import pyplot, save_figure, write_atomic
 from ..simulate import maneuver_metrics
 
 __all__ = ["criteria_frame", "gains_toml", "write_loss_curve", "write_responses", "write_report_md", "dump_json"]
@@ -76,9 +76,7 @@ def _num(x):
 def write_loss_curve(path, result, search, cost_ratio, k_runs):
     """Loss per iteration (left) and best loss against compute in forward-run equivalents (right: gradient steps
     at ``cost_ratio`` forward batches each, the random search at one per sample)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     n_it, n_d = result.loss.shape
     for d in range(n_d):
@@ -106,9 +104,7 @@ def write_loss_curve(path, result, search, cost_ratio, k_runs):
 def write_responses(path, t, before, after, labels, t_cos):
     """Yaw rate (and its reference) before/after tuning for a few runs: ``before``/``after`` are dicts of logged
     arrays (n_runs, n_samples)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     n = len(labels)
     cols = min(n, 3)
     rows = -(-n // cols)
