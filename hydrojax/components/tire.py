@@ -55,7 +55,8 @@ import jax.numpy as jnp
 from ..datafiles import load_json
 from ..params import param, pytree_dataclass, state
 
-__all__ = ["TireParams", "TireForces", "tire_params_from_json", "tire_params_from_tir", "parse_tir", "with_nominal_load", "static_wheel_load",
+__all__ = ["TireParams", "TireForces", "tire_params_from_json", "tire_params_from_tir", "parse_tir",
+           "with_nominal_load", "static_wheel_load",
            "pure_fx", "pure_fy", "combined_forces", "slip", "slip_power", "TIRE_FILE"]
 
 TIRE_FILE = "tire/suv_pac2002.json"

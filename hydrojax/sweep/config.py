@@ -372,7 +372,8 @@ def _analysis(cfg) -> dict:
     if not 0.0 < confidence < 1.0:
         _fail(f"analysis.confidence = {confidence!r}: expected a level in (0, 1), e.g. 0.95")
     metrics = a.get("metrics", [])
-    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics) or len(set(metrics)) < len(metrics):
+    if (not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics)
+            or len(set(metrics)) < len(metrics)):
         _fail(f"analysis.metrics = {metrics!r}: expected a list of distinct metric names ('<scenario>.<metric>')")
     return dict(sensitivity=kind, analysis_metrics=metrics, levels=levels, resamples=resamples,
                 confidence=confidence)
@@ -468,9 +469,10 @@ def sample_quality(cfg: SweepConfig) -> dict:
 def variations(cfg: SweepConfig, lo: int = 0, hi: int | None = None) -> list[dict]:
     """Designs ``lo`` .. ``hi`` of the sweep (variation dicts: dotted path or choice -> value), built without the
     others, so that a chunk's designs are generated where the chunk runs. A sensitivity sweep's designs are the
-    rows of SALib's sample (:func:`hydrojax.sweep.sensitivity.variations`), nothing crossed. Deterministic for a seed and independent
-    of the order the keys are written in (sorted: a config read back from JSON gives the same designs). Order: the
-    discrete combinations (grid, then choices, the last key fastest), each with every continuous sample."""
+    rows of SALib's sample (:func:`hydrojax.sweep.sensitivity.variations`), nothing crossed. Deterministic for a
+    seed and independent of the order the keys are written in (sorted: a config read back from JSON gives the same
+    designs). Order: the discrete combinations (grid, then choices, the last key fastest), each with every
+    continuous sample."""
     n = cfg.count()
     hi = n if hi is None else min(hi, n)
     if cfg.sensitivity:

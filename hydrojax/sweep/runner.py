@@ -466,7 +466,8 @@ def config_json(cfg: SweepConfig) -> dict:
                 constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
                 dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
                 screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization,
-                sensitivity=cfg.sensitivity, analysis_metrics=cfg.analysis_metrics, levels=cfg.levels, resamples=cfg.resamples, confidence=cfg.confidence)
+                sensitivity=cfg.sensitivity, analysis_metrics=cfg.analysis_metrics, levels=cfg.levels,
+                resamples=cfg.resamples, confidence=cfg.confidence)
 
 
 def config_from_json(d: dict) -> SweepConfig:

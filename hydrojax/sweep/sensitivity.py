@@ -224,9 +224,9 @@ def section(table: pd.DataFrame, kind: str, confidence: float) -> list[str]:
     lines = ["## Global sensitivity", "",
              ("Sobol' indices (SALib, Saltelli sampling): S1 is the share of the metric's variance an input explains "
               "alone, ST alone and through every interaction; ST - S1 is the interaction share. " if sobol else
-              "Morris elementary effects (SALib): mu* is the mean absolute change of the metric when an input moves "
-              "by its step, expressed per whole range of the input; sigma is their spread (interactions or "
-              "curvature); mu is signed. ")
+              "Morris elementary effects (SALib's trajectories; each effect over the step's change of the input's "
+              "position in its range): mu* is the mean absolute change of the metric per whole range of the input; "
+              "sigma is the effects' spread (interactions or curvature); mu is signed. ")
              + f"Intervals: {confidence:.0%} bootstrap half-widths (`sensitivity.csv` has every value). Every varied "
                "input is a factor, uniform over its range or its listed values; constraints are ignored (the "
                "indices describe the metric over the whole sampled space). The indices are shares of the variance "
@@ -250,8 +250,9 @@ def section(table: pd.DataFrame, kind: str, confidence: float) -> list[str]:
             lines += [f"The first-order indices sum to {s1:.2f}"
                       + (" (over 1 by the estimators' error: the inputs act mostly alone)" if s1 > 1.0 else
                          " (the inputs act mostly alone)" if s1 >= 0.8 else
-                         f" (interactions carry about {1 - s1:.0%} of the variance)") + f"; the largest total index is `{t['input'].iloc[0]}`'s "
-                      f"({t['ST'].iloc[0]:.3f}). Inputs whose ST interval reaches zero are not distinguishable from "
+                         f" (interactions carry about {1 - s1:.0%} of the variance)")
+                      + f"; the largest total index is `{t['input'].iloc[0]}`'s ({t['ST'].iloc[0]:.3f}). "
+                      "Inputs whose ST interval reaches zero are not distinguishable from "
                       f"no effect at this sample size: "
                       + (", ".join(f"`{i}`" for i, s, c in zip(t["input"], t["ST"], t["ST_conf"]) if s - c <= 0)
                          or "none") + ".", "",
