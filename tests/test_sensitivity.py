@@ -164,3 +164,14 @@ def test_the_count_and_the_sample_follow_the_config(tmp_path):
     np.testing.assert_allclose(levels, np.linspace(0, 1, 6))    # a 6-level grid
     other = dataclasses.replace(cfg, seed=8)
     assert variations(other) != variations(cfg)
+
+
+def test_an_oversized_sensitivity_sweep_is_refused_before_its_sample_is_drawn(tmp_path, capsys):
+    from hydrojax.sweep.__main__ import main
+    cfg = write(tmp_path, 'sensitivity = "sobol"', 1 << 18)           # 262,144 x 5 = 1,310,720 designs
+    sensitivity._unit.cache_clear()
+    assert main([cfg.path, "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "1310720 designs (262144 sobol base samples x 5 designs each)" in err and "--max-designs 1310720" in err
+    assert "31.5 MB in every process for the salib sample" in err
+    assert sensitivity._unit.cache_info().currsize == 0                # refused before SALib drew anything

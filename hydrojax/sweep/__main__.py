@@ -112,11 +112,15 @@ def _check_size(cfg, n, limit):
     lhs = cfg.samples * len(cfg.ranges) * 24 if cfg.ranges and cfg.method in QMC else 0   # u, its draws, perms
     factors = " x ".join([f"samples {cfg.samples}"] * bool(cfg.ranges)
                          + [f"{len(v)} {k}" for k, v in {**cfg.grid, **cfg.choices}.items()])
+    if cfg.sensitivity:                 # SALib's sample: n rows of every factor, held whole in every process
+        from .sensitivity import block, factors as names
+        lhs = n * len(names(cfg)) * 8
+        factors = f"{cfg.samples} {cfg.sensitivity} base samples x {block(cfg)} designs each"
     raise ConfigError(
         f"variations: {n} designs ({factors}) is over the limit of {limit} designs: about "
         f"{_size(n * DESIGN_BYTES, BYTES)} of memory here for the results ({DESIGN_BYTES // 1000} kB per design)"
-        + (f" and {_size(lhs, BYTES)} in every process for the {cfg.method} sample (method 'random' draws each "
-           f"chunk's samples alone)" if lhs else "")
+        + (f" and {_size(lhs, BYTES)} in every process for the {cfg.method} sample"
+           + ("" if cfg.sensitivity else " (method 'random' draws each chunk's samples alone)") if lhs else "")
         + f", and {_size(seconds, SECONDS)} at {rate:.0f} design-s/s. To run it anyway (e.g. on a cluster, "
         f"--scheduler: each chunk's designs are generated where it runs, never held whole), pass --max-designs {n}")
 
