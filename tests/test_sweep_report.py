@@ -196,4 +196,7 @@ def test_report_html_holds_every_feasible_design_and_loads_nothing_from_elsewher
     assert not [u for u in res.urls if re.match(r"^(https?:)?//", u)], res.urls
     assert not res.tags & {"link", "iframe", "img", "object", "embed"}
     assert not re.search(r"<script[^>]+src=", page)
+    calls = re.findall(r"Plotly\.newPlot\('(\w+)',f\.data,f\.layout,\{([^}]*)\}\)", page)
+    assert [c[0] for c in calls] == ["pareto", "parallel"]
+    assert all("showSendToCloud:false" in c[1] for c in calls)            # no button that uploads the data
     assert "python -m hydrojax.sweep show" in page and "d0" in page.split("The front's designs")[1]

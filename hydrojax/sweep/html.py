@@ -19,6 +19,8 @@ from ..fileio import write_atomic
 __all__ = ["write_html", "FIGURES"]
 
 FIGURES = ("pareto", "parallel", "sensitivity")      # element ids of the figures (``<id>`` and ``<id>-json``)
+# plotly.js's modebar: no "send to Chart Studio" button (plotly.js 3 shows it by default; it uploads the data)
+_CONFIG = "responsive:true,displaylogo:false,showSendToCloud:false"
 WEBGL_ABOVE = 5000             # designs above which the scatter is drawn with WebGL (SVG slows down past ~10k points)
 _ESCAPE = {"<": "\\u003c", ">": "\\u003e", "&": "\\u0026"}        # JSON inside <script>: no "</script>" possible
 
@@ -194,7 +196,7 @@ def write_html(out_dir, sw, indices=None, kind=None) -> str:
         parts += [f"<h2>{title}</h2><div id='{fid}'></div>",
                   f"<script type='application/json' id='{fid}-json'>{_json(fig)}</script>",
                   f"<script>(function(){{var f=JSON.parse(document.getElementById('{fid}-json').textContent);"
-                  f"Plotly.newPlot('{fid}',f.data,f.layout,{{responsive:true,displaylogo:false}});}})();</script>"]
+                  f"Plotly.newPlot('{fid}',f.data,f.layout,{{{_CONFIG}}});}})();</script>"]
     parts += ["<h2>The front's designs</h2>", _front_table(sw, out_dir), "</body></html>"]
     write_atomic(os.path.join(out_dir, "report.html"), "\n".join(parts))
     return "report.html"
