@@ -31,7 +31,7 @@ from .units import MILE, MPH, US_GAL
 __all__ = ["mpg", "label_city", "label_highway", "combined", "trace_tolerance_band", "trace_errors",
            "trace_band_at_steps", "trace_monitor_step", "trace_rule_metrics", "TRACE_TOLERANCE_MPS", "TRACE_WINDOW_S",
            "TRACE_MAX_EXCURSION_S", "FULL_POWER_PEDAL", "FLAGS", "METRICS", "AUDIT_LOSSES", "decode_flags",
-           "RunMonitor", "monitor_init", "monitor_step", "run_metrics"]
+           "RunMonitor", "monitor_init", "monitor_step", "run_metrics", "corrected_fuel"]
 
 # The EPA speed tolerance (module docstring): +-2 mph around the trace's extremes within +-1 s, excursions beyond it
 # shorter than 2 s, shortfalls at maximum available power excused.
@@ -245,6 +245,15 @@ def _fields(tree) -> dict:
     return {f: getattr(tree, f) for f in tree.__dataclass_fields__}
 
 
+def corrected_fuel(fuel, d_available, lhv, eta_engine, pump_out, pump_loss):
+    """Charge-sustaining corrected fuel (kg): ``d_available`` (J, the change of the energy available from both
+    vessels) bought back at the engine's efficiency ``eta_engine`` times the run's average pump efficiency (0.9 if
+    the pump never ran)."""
+    pump_in = pump_out + pump_loss
+    eta_pump = np.where(pump_in > 0.0, pump_out / np.maximum(pump_in, 1e-9), 0.9)
+    return fuel - d_available / (lhv * np.clip(eta_engine * eta_pump, 0.05, 1.0))
+
+
 def _energy_metrics(r, label: str, n: int) -> dict:
     """Fuel, MPG (charge-sustaining corrected), SOC and pressure ends, the audit."""
     t = _fields(r.totals)
@@ -253,10 +262,7 @@ def _energy_metrics(r, label: str, n: int) -> dict:
     # (U - T_w S), bought back at the marginal engine-to-accumulator efficiency: the engine at the threshold power
     # on its min-BSFC line times the run's average pump efficiency (0.9 if the pump never ran).
     d_avail = r.available_energy_change
-    pump_in = t["pump_out"] + t["pump_loss"]
-    eta_pump = np.where(pump_in > 0.0, t["pump_out"] / np.maximum(pump_in, 1e-9), 0.9)
-    eta_charge = np.clip(r.eta_engine * eta_pump, 0.05, 1.0)
-    fuel_cs = fuel - d_avail / (r.lhv * eta_charge)
+    fuel_cs = corrected_fuel(fuel, d_avail, r.lhv, r.eta_engine, t["pump_out"], t["pump_loss"])
     with np.errstate(divide="ignore", invalid="ignore"):
         mpg_unc = np.where(fuel > 0.0, mpg(dist, fuel, r.fuel_density), np.inf)
         mpg_cs = np.where(fuel_cs > 0.0, mpg(dist, fuel_cs, r.fuel_density), np.inf)

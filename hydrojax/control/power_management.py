@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass
 
-__all__ = ["PowerManagementParams", "PMState", "pm_init", "pm_step"]
+__all__ = ["PowerManagementParams", "PMState", "pm_init", "pm_step", "prescribed"]
 
 
 @pytree_dataclass
@@ -48,3 +48,12 @@ def pm_step(p: PowerManagementParams, s: PMState, soc, pedal, p_demand, p_max_fe
     request = jnp.maximum(latch, kick.astype(latch.dtype))
     power = jnp.clip(power, 0.0, p_max_feasible) * request
     return PMState(request_on=latch), request, power
+
+
+def prescribed(request, power, engine_power, p_max_feasible):
+    """``(request, power)`` of the power management unless ``engine_power`` (W) prescribes the engine: on at that
+    power (within the feasible maximum), off at 0; NaN leaves the power management's decision."""
+    given = jnp.isfinite(engine_power)
+    p = jnp.clip(jnp.where(given, engine_power, 0.0), 0.0, p_max_feasible)
+    return (jnp.where(given, (p > 0.0).astype(request.dtype), request).astype(request.dtype),
+            jnp.where(given, p, power).astype(power.dtype))

@@ -45,6 +45,9 @@ class TruckInputs:
     steer: jnp.ndarray = state("front road-wheel angle (full step only)", "rad")
     freeze_pedal: jnp.ndarray = dataclasses.field(default=0.0, metadata=dict(
         kind="state", unit="-", doc="1: the driver holds its last pedal (maneuvers: throttle held); default 0"))
+    engine_power: jnp.ndarray = dataclasses.field(default=float("nan"), metadata=dict(
+        kind="state", unit="W", doc="prescribed engine brake power (0: off) in place of the power management's; "
+                                    "NaN (default): the power management decides (hydrojax.optimal.replay)"))
 
 
 @pytree_dataclass

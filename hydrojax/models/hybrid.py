@@ -36,7 +36,7 @@ from ..control import allocation as alloc
 from ..control import engagement as eg
 from ..control import vsc as vsc_mod
 from ..control.driver import DriverState, driver_init, driver_pedal, road_load
-from ..control.power_management import PMState, pm_init, pm_step
+from ..control.power_management import PMState, pm_init, pm_step, prescribed
 from ..design import Design, stack_designs
 from ..numerics import smooth_step
 from ..params import pytree_dataclass, state
@@ -497,6 +497,7 @@ def engine_and_pump(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, d
     # kick-down only from a prescribed full pedal: the cycle driver floors the pedal at brisk launches where the
     # wheel torque is pressure-limited, and a start there buys nothing
     pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
+    request, p_cmd = prescribed(request, p_cmd, u.engine_power, p_max)
     es, started, _ = eng.on_off_step(e, s.engine, request, dt)
     crank = eng.cranking(e, es)          # on, but no torque and no map fuel yet
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)

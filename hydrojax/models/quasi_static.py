@@ -30,7 +30,7 @@ from .. import vehicle as veh
 from ..components import engine as eng
 from ..components import pump_motor as pm
 from ..control.driver import road_load
-from ..control.power_management import pm_step
+from ..control.power_management import pm_step, prescribed
 from ..numerics import lag_step
 from ..params import pytree_dataclass, state
 from . import hybrid as hy
@@ -85,6 +85,7 @@ def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, d
     p_max = eng.max_power(e, t_pump_max, omega_max)
     p_demand = jnp.maximum(drive.t_total * v_mid / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
     pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
+    request, p_cmd = prescribed(request, p_cmd, u.engine_power, p_max)
     es, started, _ = eng.on_off_step(e, s.engine, request, dt)
     crank = eng.cranking(e, es)
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
