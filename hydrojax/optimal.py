@@ -67,7 +67,8 @@ from .scenarios import Scenario
 from .simulate import _trace_at, batched, shard_batch, step_inputs
 from . import vehicle as veh
 
-__all__ = ["Settings", "Tables", "Path", "PENALTY", "METRICS", "engine_states", "tables", "transition", "backward",
+__all__ = ["Settings", "Tables", "Path", "PENALTY", "METRICS", "REPLAY_METRICS", "CYCLE_METRICS", "COMBINED_METRICS", "control_gap",
+           "engine_states", "tables", "transition", "backward",
            "forward", "solve", "bound", "replay"]
 
 PENALTY = 1.0e3       # kg: the cost of an infeasible state; a cost-to-go above half of it means "no feasible path"
@@ -81,6 +82,8 @@ METRICS = {
     "soc_error_dp": "end minus start oil fraction of the DP bound's path (>= 0 up to the grid)",
     "dp_backward_kg": "the backward pass's cost-to-go at the start state (the forward fuel agrees with it)",
     "dp_feasible": "1 where the DP found a feasible charge-sustaining path",
+}
+REPLAY_METRICS = {            # bound(..., replay=True)
     "mpg_dp_replay": "the DP's engine commands replayed in the quasi-static model itself (its engine speed dynamics "
                      "and gas relaxation), charge-sustaining corrected as mpg_raw: what that open-loop sequence "
                      "achieves",
@@ -88,6 +91,21 @@ METRICS = {
     "soc_error_dp_replay": "end minus start oil fraction of that replay",
     "lag_dp_replay_mps": "the replay's largest speed shortfall behind the trace at a step",
 }
+
+
+# what a sweep with scenarios.optimal writes per cycle (<cycle>.<metric>) and combined (combined.<metric>)
+CYCLE_METRICS = {**METRICS, "control_gap": "mpg_dp / mpg_raw - 1: what a better engine controller could still win "
+                                           "on that design and cycle over the sweep's heuristic run (mpg_raw)"}
+COMBINED_METRICS = {"mpg_dp": "55/45 harmonic combination of udds.mpg_dp and hwfet.mpg_dp",
+                    "mpg_label_dp": "the label combination of udds.mpg_label_dp and hwfet.mpg_label_dp",
+                    "control_gap": "combined.mpg_dp / combined.mpg_raw - 1"}
+
+
+def control_gap(mpg_dp, mpg_raw):
+    """``mpg_dp / mpg_raw - 1`` (NaN where either is missing or not positive)."""
+    a, b = np.asarray(mpg_dp, np.float64), np.asarray(mpg_raw, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((a > 0.0) & (b > 0.0) & np.isfinite(a) & np.isfinite(b), a / b - 1.0, np.nan)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -471,18 +489,20 @@ def solve(t: Tables, m: int, seg: int):
 _COMPILED = {}
 
 
-def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool):
-    key = (settings, scen_key, m, jnp.dtype(dtype).name, keep_path)
+def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool, replay: bool):
+    key = (settings, scen_key, m, jnp.dtype(dtype).name, keep_path, replay)
     if key not in _COMPILED:
         def run(designs, scen):
             def one(d, soc0):
                 t = tables(d, scen.replace(soc0=soc0), settings, dtype)
                 path, y_end, j0 = solve(t, m, settings.segment)
-                n_stages = int(round(scen.duration_s / settings.dt))       # the padding stages stay out
-                rep = _replay_one(d, scen.replace(soc0=soc0), t.power[path.control[:n_stages]], settings, dtype)
                 out = dict(fuel=jnp.sum(path.fuel), starts=jnp.sum(path.started * t.active),
                            on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end, y0=t.y0, j0=j0,
-                           feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY), replay=rep)
+                           feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY))
+                if replay:
+                    n_stages = int(round(scen.duration_s / settings.dt))       # the padding stages stay out
+                    out["replay"] = _replay_one(d, scen.replace(soc0=soc0), t.power[path.control[:n_stages]],
+                                                settings, dtype)
                 if keep_path:
                     out["path"] = path
                     out["tables"] = t
@@ -492,10 +512,13 @@ def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool):
     return _COMPILED[key]
 
 
-def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jnp.float32, keep_path: bool = False):
+def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jnp.float32, keep_path: bool = False,
+          replay: bool = True):
     """The DP bound of every design of ``designs`` (hybrid :class:`hydrojax.design.Design`, resolved; a list or a
     stacked batch) on the drive cycle ``scenario``. Returns a dict of per-design numpy arrays named as in
-    :data:`METRICS`; with ``keep_path``, also ``path`` (a :class:`Path` of arrays (batch, K)) and ``tables``."""
+    :data:`METRICS` and, with ``replay``, :data:`REPLAY_METRICS` (the DP's commands run in the quasi-static model;
+    about half the compile time); with ``keep_path``, also ``path`` (a :class:`Path` of arrays (batch, K)) and
+    ``tables``."""
     if scenario.kind != "cycle":
         raise ValueError(f"optimal.bound: scenario {scenario.name!r} is a {scenario.kind!r}; the DP bound is "
                          f"defined on drive cycles")
@@ -510,7 +533,7 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
     if sharding is not None:
         soc0 = jax.device_put(soc0, sharding)
     scen = scenario.replace(trace=jnp.asarray(scenario.trace, dtype), soc0=soc0)
-    fn = _program(settings, (scenario.name, scenario.duration_s, scen.trace.shape), m, dtype, keep_path)
+    fn = _program(settings, (scenario.name, scenario.duration_s, scen.trace.shape), m, dtype, keep_path, replay)
     out = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], fn(batch, scen))
     dist = _distance(scenario, settings)
     fuel = out["fuel"].astype(np.float64)
@@ -524,7 +547,8 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
            "engine_on_s_dp": out["on_time"].astype(np.float64),
            "soc_error_dp": (out["y_end"] - out["y0"]).astype(np.float64), "dp_backward_kg": out["j0"].astype(np.float64),
            "dp_feasible": feasible.astype(np.float64)}
-    res.update({k: np.where(feasible, v, np.nan) for k, v in _replay_metrics(out["replay"], batch, n).items()})
+    if replay:
+        res.update({k: np.where(feasible, v, np.nan) for k, v in _replay_metrics(out["replay"], batch, n).items()})
     if keep_path:
         res["path"], res["tables"] = out["path"], out["tables"]
     return res

@@ -85,6 +85,8 @@ def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
     (("method = \"lhs\"", "method = \"random\"\noptimization = \"lloyd\""), "with method 'lhs', 'sobol' or"),
     (("method = \"lhs\"", "method = \"random\"\nscramble = false"), "variations.scramble: only with"),
     (("chunk = 4", "chunk = 4\nfidelity = \"fast\""), "run.fidelity"),
+    (("acceleration = false", "acceleration = false\noptimal = 1"), "scenarios.optimal = 1"),
+    (("metric = \"udds60.fuel_kg\"", "metric = \"udds60.fuel_kg_dp\""), "unknown metric 'fuel_kg_dp'"),
     (("chunk = 4", "chunk = 4\nscreen_neighbours = 3"), "run.screen_neighbours is set but"),
     (("chunk = 4", "chunk = 4\nfidelity = \"screen\"\nscreen_neighbours = -1"), "run.screen_neighbours = -1"),
 ])
@@ -346,6 +348,31 @@ def test_a_quasi_static_sweep_runs_its_cycles_on_that_model(tmp_path, cycles, cl
     both = df.merge(dyn, on="design_id", suffixes=("_qs", "_dyn"))
     err = both["udds60.fuel_kg_qs"] / both["udds60.fuel_kg_dyn"] - 1.0
     assert np.all(np.abs(err[both.kind_qs == "design"]) < 0.1), err
+
+
+@pytest.mark.slow
+def test_an_optimal_sweep_bounds_every_design_and_reports_the_second_front(tmp_path, cycles):
+    # one cycle (each compiles the bound twice: the chunk's shape and the paper design's)
+    cfg = write_cfg(tmp_path, cycles, **{"chunk = 4": "chunk = 4\nfidelity = \"quasi_static\"",
+                                         "acceleration = false": "acceleration = false\noptimal = true",
+                                         f'"{cycles[0]}", "{cycles[1]}"': f'"{cycles[0]}"'})
+    out = tmp_path / "dp"
+    assert main([cfg, "--out", str(out)]) == 0
+    df = pd.read_csv(out / "results.csv")
+    designs = df[df.kind != "conventional"]
+    assert (designs.status == "ok").all()
+    assert "hwfet60.mpg_raw" not in df
+    for cyc in ("udds60",):
+        assert np.all(designs[f"{cyc}.dp_feasible"] == 1.0)
+        # no controller burns less than the bound (the heuristic's fuel charge-sustaining corrected)
+        assert np.all(designs[f"{cyc}.fuel_kg_dp"] <= designs[f"{cyc}.fuel_kg_corrected"] * (1 + 1e-6))
+        gap = designs[f"{cyc}.mpg_dp"] / designs[f"{cyc}.mpg_raw"] - 1.0
+        assert np.allclose(designs[f"{cyc}.control_gap"], gap) and np.all(designs[f"{cyc}.control_gap"] >= 0.0)
+        # the conventional truck has no engine controller to bound: its row has no value
+        assert df.loc[df.kind == "conventional", f"{cyc}.mpg_dp"].isna().all()
+    report = (out / "report.md").read_text()
+    assert "## The DP bound" in report and "(`udds60.mpg_dp` (max), `udds60.fuel_kg_dp` (min))" in report
+    assert (out / "pareto_dp.png").stat().st_size > 0 and (out / "control_gap.png").stat().st_size > 0
 
 
 @pytest.mark.slow

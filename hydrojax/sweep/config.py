@@ -36,6 +36,10 @@ Schema (README "Sweep configs" has an example)::
                                        # handling.*: pass_fraction, max_pass_amplitude_deg, ...); or a table
                                        # {driver = "coast" (FMVSS, default) | "hold" | "speed_pi"}; default
                                        # false (it adds ~20-40 %)
+    optimal = true                     # the DP fuel bound of every design on every cycle (hydrojax.optimal: metrics
+                                       # <cycle>.mpg_dp, .mpg_label_dp, .engine_starts_dp, .control_gap, ...,
+                                       # combined.mpg_label_dp; the report's second front); default false (about
+                                       # 0.2 s per design and UDDS on 2 cores)
     [[objectives]]                     # metric names <scenario>.<metric>; combined.* = 55/45 harmonic of udds, hwfet
     metric = "combined.mpg_label"
     sense = "max"
@@ -90,7 +94,7 @@ METHODS = ("lhs", "sobol", "halton", "random", "grid")
 QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # method -> scipy.stats.qmc engine
 OPTIMIZATIONS = ("random-cd", "lloyd")
 DISCREPANCY_MAX = 16384     # samples up to which run.json's centred L2 discrepancy is computed (O(n^2 k))
-SCEN_KEYS = {"cycles", "acceleration", "handling"}
+SCEN_KEYS = {"cycles", "acceleration", "handling", "optimal"}
 RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity", "screen_neighbours"}
 FIDELITIES = ("dynamic", "quasi_static", "screen")
 DATA_KEYS = {"engine_map", "engine_wot", "wheel_pm_map", "pump_map", "tire"}
@@ -117,6 +121,7 @@ class SweepConfig:
     chunk: int = 256
     handling: str = ""                 # "" off, else the maneuver driver ("hold", "coast", "speed_pi")
     tune: str = ""                     # "" off, else the hydrojax.tune config tuning each design's gains
+    optimal: bool = False              # the DP fuel bound on every cycle (hydrojax.optimal)
     dt: float = 0.01
     dtype: str = "float32"
     color_by: str | None = None
@@ -276,6 +281,11 @@ def load_config(path: str) -> SweepConfig:
         _fail(f"scenarios.handling = {handling!r}: expected true, false or a table {{driver = ...}}")
     if not resolved and not acceleration and not handling:
         _fail("scenarios: no scenario to run (empty cycles, acceleration = false, no handling)")
+    optimal = scen.get("optimal", False)
+    if not isinstance(optimal, bool):
+        _fail(f"scenarios.optimal = {optimal!r}: expected true or false")
+    if optimal and not resolved:
+        _fail("scenarios.optimal = true but scenarios.cycles is empty: the DP bound is defined on drive cycles")
 
     scen_names = ([_cycle_name(c) for c in resolved] + (["accel"] if acceleration else [])
                   + (["handling"] if handling else []))
@@ -286,7 +296,7 @@ def load_config(path: str) -> SweepConfig:
     for i, o in enumerate(objectives):
         if not isinstance(o, dict) or set(o) != {"metric", "sense"}:
             _fail(f"objectives[{i}] = {o!r}: expected a table with exactly metric and sense")
-        _check_metric(o["metric"], scen_names, f"objectives[{i}].metric")
+        _check_metric(o["metric"], scen_names, f"objectives[{i}].metric", optimal)
         if o["sense"] not in ("max", "min"):
             _fail(f"objectives[{i}].sense = {o['sense']!r}: expected 'max' or 'min'")
     constraints = cfg.get("constraints", [])
@@ -295,7 +305,7 @@ def load_config(path: str) -> SweepConfig:
     for i, c in enumerate(constraints):
         if not isinstance(c, dict) or set(c) != {"metric", "op", "value"}:
             _fail(f"constraints[{i}] = {c!r}: expected a table with exactly metric, op and value")
-        _check_metric(c["metric"], scen_names, f"constraints[{i}].metric")
+        _check_metric(c["metric"], scen_names, f"constraints[{i}].metric", optimal)
         if c["op"] not in OPS:
             _fail(f"constraints[{i}].op = {c['op']!r}: expected one of {' '.join(OPS)}")
         if not isinstance(c["value"], (bool, int, float)):
@@ -318,7 +328,7 @@ def load_config(path: str) -> SweepConfig:
     if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 0:
         _fail(f"run.screen_neighbours = {neighbours!r}: expected a non-negative integer")
     for i, m in enumerate(analysis["analysis_metrics"]):
-        _check_metric(m, scen_names, f"analysis.metrics[{i}]")
+        _check_metric(m, scen_names, f"analysis.metrics[{i}]", optimal)
     if analysis["sensitivity"] and fidelity == "screen":
         _fail("analysis.sensitivity with run.fidelity = \"screen\": the indices need every design on one model "
               "(\"quasi_static\" or \"dynamic\")")
@@ -348,7 +358,7 @@ def load_config(path: str) -> SweepConfig:
                      scramble=scramble, optimization=optimization,
                      seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
                      acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
-                     handling=handling, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
+                     handling=handling, optimal=optimal, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
                      screen_neighbours=neighbours, **analysis, raw=cfg)
     return sc
 
@@ -392,8 +402,9 @@ def _check_value(key, value, table, where):
         _fail(f"{where}.{key!r} = {v:g} {row['unit']}: outside the physical range [{row['min']:g}, {row['max']:g}]")
 
 
-def _check_metric(metric, scen_names, key):
+def _check_metric(metric, scen_names, key, optimal=False):
     from ..simulate import METRICS
+    from ..optimal import CYCLE_METRICS, COMBINED_METRICS
     if not isinstance(metric, str) or metric.count(".") != 1:
         _fail(f"{key} = {metric!r}: expected '<scenario>.<metric>'")
     scen, name = metric.split(".")
@@ -403,6 +414,8 @@ def _check_metric(metric, scen_names, key):
     from ..handling import SUMMARY_METRICS
     valid = ({"mpg_raw", "mpg_label"} if scen == "combined" else set(SUMMARY_METRICS) if scen == "handling"
              else set(METRICS))
+    if optimal and scen not in ("accel", "handling"):          # the DP bound's metrics (scenarios.optimal)
+        valid = valid | set(COMBINED_METRICS if scen == "combined" else CYCLE_METRICS)
     if name not in valid:
         _fail(f"{key} = {metric!r}: unknown metric {name!r} (expected one of {', '.join(sorted(valid))})")
 

@@ -179,7 +179,7 @@ def _color_groups(sw: _Sweep, rows: np.ndarray):
     return out, "categorical"
 
 
-def _pareto_figure(out_dir, sw: _Sweep) -> str:
+def _pareto_figure(out_dir, sw: _Sweep, name: str = "pareto.png", title: str = "") -> str:
     plt = pyplot()
     xi, yi = _axes_choice(sw)
     if xi is None:                     # one objective: against the first continuous varied input, else the row
@@ -252,12 +252,12 @@ def _pareto_figure(out_dir, sw: _Sweep) -> str:
                                                                                   f"{c['op']} {c['value']}")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(f"{sw.name}: {n_design} designs, {int(sw.feasible.sum())} feasible, {int(sw.front.sum())} on the "
-                 f"front")
+    ax.set_title(f"{sw.name}{title}: {n_design} designs, {int(sw.feasible.sum())} feasible, {int(sw.front.sum())} "
+                 f"on the front")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    path = os.path.join(out_dir, "pareto.png")
+    path = os.path.join(out_dir, name)
     save_figure(fig, path, dpi=110)
     plt.close(fig)
     return os.path.basename(path)
@@ -319,6 +319,111 @@ def _effects_figure(out_dir, sw: _Sweep) -> str:
     save_figure(fig, path, dpi=100)
     plt.close(fig)
     return os.path.basename(path)
+
+
+# ----------------------------------------------------------------------------------- the DP bound (optimal)
+
+DP_COUNTERPART = {"mpg_raw": "mpg_dp", "mpg_label": "mpg_label_dp", "fuel_kg": "fuel_kg_dp",
+                  "fuel_kg_corrected": "fuel_kg_dp", "engine_starts": "engine_starts_dp"}   # heuristic -> DP bound
+
+
+def dp_config(config: dict, columns) -> dict | None:
+    """The config of the second front: every MPG objective and constraint on its DP bound's value
+    (``<cycle>.mpg_label`` -> ``<cycle>.mpg_label_dp``; scenarios.optimal), the rest as they are; ``None`` when no
+    objective has a DP counterpart in ``columns``."""
+    def to_dp(metric):
+        scen, _, name = metric.partition(".")
+        alt = f"{scen}.{DP_COUNTERPART.get(name, name)}"
+        return alt if alt in columns else metric
+    objectives = [dict(o, metric=to_dp(o["metric"])) for o in config["objectives"]]
+    if all(o["metric"] == p["metric"] for o, p in zip(objectives, config["objectives"])):
+        return None
+    return dict(config, objectives=objectives,
+                constraints=[dict(c, metric=to_dp(c["metric"])) for c in config.get("constraints", []) or []])
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def _gap_columns(sw: _Sweep) -> list[str]:
+    return [c for c in sw.df.columns if c.endswith(".control_gap")]
+
+
+def _control_gap_figure(out_dir, sw: _Sweep) -> str:
+    """The control gap of every cycle (and combined) against each varied input: which designs the heuristic serves
+    badly."""
+    plt = pyplot()
+    gaps, params = _gap_columns(sw), sw.varied or ["design_id"]
+    fig, axes = plt.subplots(len(gaps), len(params), figsize=(3.7 * len(params), 2.9 * len(gaps)), squeeze=False)
+    ok = sw.is_design & sw.ok
+    jitter = np.random.default_rng(0).uniform(-0.25, 0.25, len(sw.df))
+    for j, p in enumerate(params):
+        if p in sw.numeric_varied and sw.numeric_varied[p]:
+            x, ticks = _numeric(sw.df[p]), None
+        else:
+            labels = sw.df[p].astype(str).to_numpy()
+            ticks = sorted(set(labels[sw.is_design]))
+            x = np.array([ticks.index(v) if v in ticks else np.nan for v in labels], float) + jitter
+        for i, g in enumerate(gaps):
+            ax = axes[i, j]
+            y = 100.0 * _numeric(sw.df[g])
+            good = ok & np.isfinite(x) & np.isfinite(y)
+            ax.scatter(x[good], y[good], s=8, c="C0", lw=0, alpha=0.6, rasterized=True, label="ok designs")
+            fr = sw.front & good
+            ax.scatter(x[fr], y[fr], s=18, facecolors="none", edgecolors="crimson", lw=0.9, label="heuristic front")
+            if "paper" in sw.refs and np.isfinite(y[sw.refs["paper"][0]]):
+                ax.axhline(y[sw.refs["paper"][0]], color="goldenrod", ls="--", lw=1.0, label="paper design")
+            if ticks is not None:
+                ax.set_xticks(range(len(ticks)))
+                ax.set_xticklabels(ticks, fontsize=7, rotation=30 if p == "design_id" else 0)
+            ax.set_xlabel(p, fontsize=8)
+            ax.set_ylabel(f"{g} (%)", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{sw.name}: control gap mpg_dp / mpg_raw - 1 against each varied input (ok designs)", fontsize=10)
+    fig.tight_layout()
+    path = os.path.join(out_dir, "control_gap.png")
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return os.path.basename(path)
+
+
+def _dp_section(sw: _Sweep, dp: _Sweep):
+    """The DP bound beside the heuristic: the control gap per cycle, the second front and how it differs."""
+    lines = ["## The DP bound: what a better engine controller could still win", "",
+             "With `scenarios.optimal = true` every design also gets its DP fuel bound on each cycle "
+             "(`hydrojax.optimal`, docs/model.md section 27): the least fuel any engine on/off and power sequence "
+             "burns with that hardware on the quasi-static model, following the trace and ending with the "
+             "accumulator's start oil. The control gap `mpg_dp / mpg_raw - 1` is what the SOC thermostat leaves "
+             "on the table. In a dynamic or screen sweep `mpg_raw` comes from the dynamic model and `mpg_dp` from "
+             "the quasi-static one (their agreement: reports/fidelity.md).", "",
+             "| gap | ok designs | min | median | max | paper design | DP infeasible |", "|---|---|---|---|---|---|---|"]
+    for g in _gap_columns(sw):
+        v = 100.0 * _numeric(sw.df[g])
+        good = sw.is_design & sw.ok & np.isfinite(v)
+        feas_col = g.replace("control_gap", "dp_feasible")
+        infeasible = (int((sw.is_design & sw.ok & (_numeric(sw.df[feas_col]) < 0.5)).sum())
+                      if feas_col in sw.df else "")
+        paper = _fmt(v[sw.refs["paper"][0]], 3) + " %" if "paper" in sw.refs else "n/a"
+        lines.append(f"| `{g}` | {int(good.sum())} | " + (" | ".join(
+            f"{_fmt(f(v[good]), 3)} %" for f in (np.min, np.median, np.max)) if good.any() else "n/a | n/a | n/a")
+            + f" | {paper} | {infeasible} |")
+    both = int((sw.front & dp.front).sum())
+    lines += ["", f"The second front ranks the designs on their bounds ("
+              + ", ".join(f"`{m}` ({s})" for m, s in zip(dp.metrics, dp.senses)) + f"): {_count(int(dp.front.sum()), 'design')}, {both} of them also on the heuristic's front of "
+              f"{int(sw.front.sum())}. A design on the "
+              f"bound's front but not on the heuristic's loses there to its controller, not to its hardware."]
+    rows = dp.front_order()[:FRONT_ROWS]
+    if len(rows):
+        lines += ["", "| # | design | " + " | ".join(f"`{v}`" for v in sw.varied) + (" | " if sw.varied else "")
+                  + " | ".join(f"`{m}`" for m in dp.metrics) + " | on the heuristic front |",
+                  "|---|---|" + "---|" * (len(sw.varied) + len(dp.metrics) + 1)]
+        for n, i in enumerate(rows, 1):
+            cells = [_fmt(sw.df[v].iloc[i]) for v in sw.varied] + [_fmt(x) for x in dp.values[i]]
+            lines.append(f"| {n} | `{dp.ids[i]}` | " + " | ".join(cells) + f" | {'yes' if sw.front[i] else 'no'} |")
+    return lines
 
 
 # --------------------------------------------------------------------------------------------------------- markdown
@@ -558,7 +663,11 @@ def render_md(sw: _Sweep, figures: list[str], extra=()) -> str:
                 "effects.png": "Each objective against each varied input (ok designs; categorical inputs jittered); "
                                "the front circled in red, the paper design's value dashed.",
                 "sensitivity.png": "Global sensitivity of each objective: the inputs ranked, with bootstrap "
-                                   "intervals (section \"Global sensitivity\")."}
+                                   "intervals (section \"Global sensitivity\").",
+                "pareto_dp.png": "The second front: the designs on their DP bounds (section \"The DP bound\"), "
+                                 "coloured as above.",
+                "control_gap.png": "The control gap of each cycle against each varied input: where the heuristic "
+                                   "controller serves the hardware badly."}
     for f in figures:
         lines += [f"![{f[:-4]}]({f})", "", captions.get(f, ""), ""]
     return "\n".join(lines).rstrip() + "\n"
@@ -585,10 +694,17 @@ def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None,
     if sw.varied:
         figures.append(_effects_figure(out_dir, sw))
     extra = []
+    dp_cfg = dp_config(config, results.columns)
+    if dp_cfg is not None:                                      # scenarios.optimal: the DP bound's front and gap
+        dp = _Sweep(results, dp_cfg, None)
+        figures.append(_pareto_figure(out_dir, dp, "pareto_dp.png", " (DP bound)"))
+        if _gap_columns(sw):
+            figures.append(_control_gap_figure(out_dir, sw))
+        extra = _dp_section(sw, dp) + [""]
     if indices is not None:
         kind, level = config["sensitivity"], config["confidence"]
         figures.append(sensitivity.figure(out_dir, indices, kind, sw.name, level))
-        extra = sensitivity.section(indices, kind, level)
+        extra = extra + sensitivity.section(indices, kind, level)
     _write_atomic(os.path.join(out_dir, "report.md"), render_md(sw, figures, extra))
     page = write_html(out_dir, sw, indices, config.get("sensitivity"))
     return figures + ["report.md", page]

@@ -96,10 +96,13 @@ def _status(per_scen: dict, i: int):
 
 def _combined(row: dict):
     from ..metrics import combined
-    for m in ("mpg_label", "mpg_raw"):
+    for m in ("mpg_label", "mpg_raw", "mpg_label_dp", "mpg_dp"):
         u, h = row.get(f"udds.{m}"), row.get(f"hwfet.{m}")
         if u is not None and h is not None:
             row[f"combined.{m}"] = float(combined(u, h)) if u > 0 and h > 0 else float("nan")
+    if "combined.mpg_dp" in row:
+        from ..optimal import control_gap
+        row["combined.control_gap"] = float(control_gap(row["combined.mpg_dp"], row["combined.mpg_raw"]))
 
 
 def _handling(cfg, designs):
@@ -144,12 +147,20 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios, fidelity):
     import jax.numpy as jnp
 
     import hydrojax as hj
+    from ..design import Design
     from ..simulate import batched
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     per_scen = {}
     batch = batched(designs)                    # stacked once for every scenario
     for name, sc in scenarios:
         per_scen[name], _ = hj.simulate(sc, batch, dtype=dtype, **_model(cfg, sc, designs, fidelity))
+    if cfg.optimal and isinstance(designs[0], Design):        # the conventional truck has no controller to bound
+        from .. import optimal
+        for name, sc in scenarios:
+            if sc.kind == "cycle":
+                dp = optimal.bound(sc, batch, dtype=dtype, replay=False)
+                dp["control_gap"] = optimal.control_gap(dp["mpg_dp"], per_scen[name]["mpg_raw"])
+                per_scen[name].update(dp)
     if cfg.handling:
         per_scen["handling"] = _handling(cfg, designs)
     ran = "quasi_static" if "model" in _model(cfg, scenarios[0][1], designs, fidelity) else "dynamic"
@@ -463,7 +474,7 @@ def config_json(cfg: SweepConfig) -> dict:
     return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
-                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, tune=cfg.tune, dt=cfg.dt,
+                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, optimal=cfg.optimal, tune=cfg.tune, dt=cfg.dt,
                 dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
                 screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization,
                 sensitivity=cfg.sensitivity, analysis_metrics=cfg.analysis_metrics, levels=cfg.levels,
