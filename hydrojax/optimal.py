@@ -40,7 +40,8 @@ the cost-to-go only at the end of every ``segment`` stages (checkpoints); the fo
 cost-to-go at a time from its checkpoint and, at each stage, chooses the control of least fuel plus cost-to-go at the
 state actually reached (continuous, not snapped to the grid), through the same transition, so the fuel it reports is
 the fuel of a real control sequence. Memory per design: (K/S + S) * E * N floats (UDDS, the defaults: about 120 kB)
-against K * E * N for the whole cost-to-go. Everything is one design; :func:`bound` vmaps, jits and shards it over a batch.
+against K * E * N for the whole cost-to-go. Everything is one design; :func:`bound` vmaps, jits and shards it over a
+batch.
 """
 from __future__ import annotations
 
@@ -67,8 +68,8 @@ from .scenarios import Scenario
 from .simulate import _trace_at, batched, shard_batch, step_inputs
 from . import vehicle as veh
 
-__all__ = ["Settings", "Tables", "Path", "PENALTY", "METRICS", "REPLAY_METRICS", "CYCLE_METRICS", "COMBINED_METRICS", "control_gap",
-           "engine_states", "tables", "transition", "backward",
+__all__ = ["Settings", "Tables", "Path", "PENALTY", "METRICS", "REPLAY_METRICS", "CYCLE_METRICS", "COMBINED_METRICS",
+           "control_gap", "engine_states", "tables", "transition", "backward",
            "forward", "solve", "bound", "replay"]
 
 PENALTY = 1.0e3       # kg: the cost of an infeasible state; a cost-to-go above half of it means "no feasible path"
@@ -258,8 +259,8 @@ def _engine_at(pp: hy.Prepared, dp_p, power):
 
 
 def _engine_tables(pp: hy.Prepared, dp_node, levels: int):
-    """``(q_pump (C, N), fuel_rate (C, N), power (C,))`` on the grid's pressures; row 0 is the engine off. The pump line's drop
-    is taken at the pump's own delivery (one fixed-point pass from the node pressure)."""
+    """``(q_pump (C, N), fuel_rate (C, N), power (C,))`` on the grid's pressures; row 0 is the engine off. The pump
+    line's drop is taken at the pump's own delivery (one fixed-point pass from the node pressure)."""
     d = pp.design
     e = d.engine
     t_max, w_max = eng.pump_limits(e, d.pump.displacement, dp_node, d.pump.speed_rated)
@@ -333,7 +334,8 @@ def tables(design, scen: Scenario, settings: Settings, dtype=jnp.float32) -> Tab
     _, start_acc, _ = eng.start_cost(e, 1.0, 0.0)
     dt = jnp.asarray(st.dt, dtype)
     return Tables(dv_wheel=dv, limited=lim,
-                  rows=stack_rows(q_pump, fuel_rate, e.accessory_power / (dp_safe * d.hydraulics.accessory_motor_efficiency),
+                  rows=stack_rows(q_pump, fuel_rate,
+                                  e.accessory_power / (dp_safe * d.hydraulics.accessory_motor_efficiency),
                                   start_acc / dp_safe), power=power, start_fuel=jnp.asarray(e.start_fuel, dtype),
                   fire_start=jnp.clip(1.0 - e.crank_time / dt, 0.0, 1.0), n_on=_stages(e.min_on_time, dt),
                   n_off=_stages(e.min_off_time, dt), oil_max=pp.acc.oil_max, y0=y0, lo=lo, h=h, dt=dt,
@@ -497,7 +499,8 @@ def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool, repla
                 t = tables(d, scen.replace(soc0=soc0), settings, dtype)
                 path, y_end, j0 = solve(t, m, settings.segment)
                 out = dict(fuel=jnp.sum(path.fuel), starts=jnp.sum(path.started * t.active),
-                           on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end, y0=t.y0, j0=j0,
+                           on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
+                           y0=t.y0, j0=j0,
                            feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY))
                 if replay:
                     n_stages = int(round(scen.duration_s / settings.dt))       # the padding stages stay out
@@ -545,7 +548,8 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
     res = {"mpg_dp": mpg_dp, "mpg_label_dp": label(mpg_dp) if label else np.full(n, np.nan),
            "fuel_kg_dp": np.where(feasible, fuel, np.nan), "engine_starts_dp": out["starts"].astype(np.float64),
            "engine_on_s_dp": out["on_time"].astype(np.float64),
-           "soc_error_dp": (out["y_end"] - out["y0"]).astype(np.float64), "dp_backward_kg": out["j0"].astype(np.float64),
+           "soc_error_dp": (out["y_end"] - out["y0"]).astype(np.float64),
+           "dp_backward_kg": out["j0"].astype(np.float64),
            "dp_feasible": feasible.astype(np.float64)}
     if replay:
         res.update({k: np.where(feasible, v, np.nan) for k, v in _replay_metrics(out["replay"], batch, n).items()})

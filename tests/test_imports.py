@@ -18,7 +18,7 @@ LAYERS = [
     ["control", "vehicle"],
     ["design"],
     ["truck", "conventional", "models"],
-    ["scenarios", "simulate", "handling", ""],          # "" is the package itself (hydrojax/__init__.py)
+    ["scenarios", "simulate", "handling", "optimal", ""],   # "" is the package itself (hydrojax/__init__.py)
     ["datagen", "reports", "sweep", "tune", "bench", "bench_vehicle", "bench_fastsim"],
 ]
 

@@ -373,6 +373,13 @@ def test_an_optimal_sweep_bounds_every_design_and_reports_the_second_front(tmp_p
     report = (out / "report.md").read_text()
     assert "## The DP bound" in report and "(`udds60.mpg_dp` (max), `udds60.fuel_kg_dp` (min))" in report
     assert (out / "pareto_dp.png").stat().st_size > 0 and (out / "control_gap.png").stat().st_size > 0
+    # show draws the design's DP trajectory beside its heuristic run
+    from hydrojax.sweep import show
+    from hydrojax.sweep.config import load_config as load
+    from hydrojax.scenarios import drive_cycle
+    traj = show._optimal(load(cfg), drive_cycle(cycles[0]), show._design(load(cfg), "d00001"))
+    assert traj["y"].shape == traj["power"].shape == (60,) and abs(traj["y"][0] - traj["y"][-1]) < 0.2
+    assert traj["mpg"] == pytest.approx(designs.set_index("design_id").loc["d00001", "udds60.mpg_dp"], rel=1e-6)
 
 
 @pytest.mark.slow

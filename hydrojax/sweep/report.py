@@ -399,7 +399,8 @@ def _dp_section(sw: _Sweep, dp: _Sweep):
              "accumulator's start oil. The control gap `mpg_dp / mpg_raw - 1` is what the SOC thermostat leaves "
              "on the table. In a dynamic or screen sweep `mpg_raw` comes from the dynamic model and `mpg_dp` from "
              "the quasi-static one (their agreement: reports/fidelity.md).", "",
-             "| gap | ok designs | min | median | max | paper design | DP infeasible |", "|---|---|---|---|---|---|---|"]
+             "| gap | ok designs | min | median | max | paper design | DP infeasible |",
+             "|---|---|---|---|---|---|---|"]
     for g in _gap_columns(sw):
         v = 100.0 * _numeric(sw.df[g])
         good = sw.is_design & sw.ok & np.isfinite(v)
@@ -411,10 +412,11 @@ def _dp_section(sw: _Sweep, dp: _Sweep):
             f"{_fmt(f(v[good]), 3)} %" for f in (np.min, np.median, np.max)) if good.any() else "n/a | n/a | n/a")
             + f" | {paper} | {infeasible} |")
     both = int((sw.front & dp.front).sum())
-    lines += ["", f"The second front ranks the designs on their bounds ("
-              + ", ".join(f"`{m}` ({s})" for m, s in zip(dp.metrics, dp.senses)) + f"): {_count(int(dp.front.sum()), 'design')}, {both} of them also on the heuristic's front of "
-              f"{int(sw.front.sum())}. A design on the "
-              f"bound's front but not on the heuristic's loses there to its controller, not to its hardware."]
+    objectives = ", ".join(f"`{m}` ({s})" for m, s in zip(dp.metrics, dp.senses))
+    lines += ["", f"The second front ranks the designs on their bounds ({objectives}): "
+              f"{_count(int(dp.front.sum()), 'design')}, {both} of them also on the heuristic's front of "
+              f"{int(sw.front.sum())}. A design on the bound's front but not on the heuristic's loses there to its "
+              f"controller, not to its hardware."]
     rows = dp.front_order()[:FRONT_ROWS]
     if len(rows):
         lines += ["", "| # | design | " + " | ".join(f"`{v}`" for v in sw.varied) + (" | " if sw.varied else "")

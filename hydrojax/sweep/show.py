@@ -26,6 +26,20 @@ def _design(cfg, design_id):
     return build_design(cfg, variations(cfg, i, i + 1)[0])
 
 
+def _optimal(cfg, scenario, design):
+    """The DP bound's trajectory on a cycle (stage starts: time, oil fraction, engine power) where the sweep asks
+    for it (scenarios.optimal) and the design is a hybrid; else None."""
+    from ..design import Design
+    if not (getattr(cfg, "optimal", False) and scenario.kind == "cycle" and isinstance(design, Design)):
+        return None
+    from .. import optimal as op
+    r = op.bound(scenario, [design], keep_path=True, replay=False)
+    path, tables = r["path"], r["tables"]
+    k = int(round(scenario.duration_s / op.Settings().dt))
+    return dict(time_s=np.arange(k) * op.Settings().dt, y=np.asarray(path.y)[0, :k],
+                power=np.asarray(tables.power)[0][np.asarray(path.control)[0, :k]], mpg=float(r["mpg_dp"][0]))
+
+
 def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
     plt = pyplot()
 
@@ -37,6 +51,7 @@ def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
     for name, sc in _scenarios(cfg):
         m, h = hj.simulate(sc, design, dt=cfg.dt, log_every=0.1)
         t = h["time_s"]
+        dp = _optimal(cfg, sc, design)
         fig, ax = plt.subplots(2, 2, figsize=(13, 8), sharex=True)
         a = ax[0, 0]
         a.plot(t, h["speed"][0] * 3.6, "k", lw=1, label="speed")
@@ -46,8 +61,13 @@ def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
         a = ax[0, 1]
         a.plot(t, 100 * h["soc"][0], "b", lw=1, label="SOC (%)")
         a.plot(t, h["p_acc"][0] / 1e6, "r", lw=0.8, label="HP pressure (MPa)")
-        a.legend(); a.set_title("accumulator")
+        if dp is not None:
+            a.plot(dp["time_s"], 100 * dp["y"], "c", lw=1, label="DP bound: oil fraction (%)")
+        a.legend(); a.set_title("accumulator" + (" (heuristic against the DP bound)" if dp is not None else ""))
         a = ax[1, 0]
+        if dp is not None:
+            a.step(dp["time_s"], dp["power"] / 1e3, "m", lw=0.8, where="post",
+                   label=f"engine, DP bound ({dp['mpg']:.2f} MPG against {float(m['mpg_raw'][0]):.2f})")
         a.plot(t, h["engine_power"][0] / 1e3, "r", lw=1, label="engine")
         a.plot(t, h["acc_power"][0] / 1e3, "b", lw=0.8, label="into accumulator")
         a.set_ylabel("power (kW)"); a.set_xlabel("time (s)"); a.legend(); a.set_title("power")
