@@ -25,13 +25,16 @@ The problem (per design and cycle, stages of ``Settings.dt``, the engine command
   held off and no accessory load, run at ``substeps`` steps per stage along the trace with the accumulator pinned
   at each of ``wheel_points`` oil fractions (its gas on the adiabat), the engagement latch and line flows carried:
   the oil the wheel machines, their line drops, engagements and the relief valve take from the accumulator over each
-  stage, and whether the truck follows the trace there. Interpolated linearly between those oil fractions.
+  stage, and how far the truck falls behind the trace there (beyond the best any oil fraction does: the hardware's
+  own limit). Interpolated linearly between those oil fractions.
 - **transition**: the oil change over a stage is the wheel side's plus the pump's delivery at the engine level, less
   the accessory motor's flow while the engine is not firing and a start's energy, at the midpoint oil fraction
   (two-stage, second order in the stage's change).
 - **cost**: the engine map's fuel at the level (midpoint pressure) while firing, plus ``start_fuel`` per start.
-- **constraints** (penalty method): a state is infeasible where the truck cannot follow the trace, where the oil
-  fraction leaves [0, 1] or where the latch forbids the switch; the cost there is :data:`PENALTY`. The end state must
+- **constraints** (penalty method): a state is infeasible where the oil fraction leaves [0, 1] or where the latch
+  forbids the switch; the cost there is :data:`PENALTY`. Falling behind the trace by more than
+  :data:`STAGE_TOLERANCE` beyond the hardware's limit costs :data:`LAG_COST` per m/s (soft: far above any stage's
+  fuel, so the path falls behind only where no command sequence keeps up; ``dp_lag_s`` says where). The end state must
   hold at least the start's oil (the terminal cost rises from 0 at ``y0`` to the penalty one grid step below it), so
   the DP ends charge-sustaining to within the grid and no correction is applied.
 
@@ -68,11 +71,21 @@ from .scenarios import Scenario
 from .simulate import _trace_at, batched, shard_batch, step_inputs
 from . import vehicle as veh
 
-__all__ = ["Settings", "Tables", "Path", "PENALTY", "METRICS", "REPLAY_METRICS", "CYCLE_METRICS", "COMBINED_METRICS",
-           "control_gap", "engine_states", "tables", "transition", "backward",
+__all__ = ["Settings", "Tables", "Path", "PENALTY", "STAGE_TOLERANCE", "LAG_COST", "METRICS", "REPLAY_METRICS",
+           "CYCLE_METRICS", "COMBINED_METRICS", "control_gap", "engine_states", "tables", "transition", "backward",
            "forward", "solve", "bound", "replay"]
 
 PENALTY = 1.0e3       # kg: the cost of an infeasible state; a cost-to-go above half of it means "no feasible path"
+# m/s: the speed a stage may lose behind the trace beyond the hardware's best (summed over its steps, each restarted
+# on the trace): a tenth of the EPA band. A launch's first step, the machines engaging, loses far less; a tolerance
+# per step instead would depend on the step
+STAGE_TOLERANCE = 0.1 * mx.TRACE_TOLERANCE_MPS
+# kg per m/s: the cost of a stage's loss beyond that tolerance (a soft constraint: 1 mm/s costs 100 g, some forty
+# stages' fuel, so no fuel saving buys a lag; a few forced stages of 0.3 m/s stay well below PENALTY): the bound falls
+# behind only where no command sequence keeps up, as at a launch right after the start on a design whose start
+# charge is too low for it, where the heuristic also falls behind (at full pedal, which EPA excuses); dp_lag_s
+# reports it
+LAG_COST = 100.0
 
 METRICS = {
     "mpg_dp": "MPG of the DP bound (least fuel of any engine controller, charge-sustaining; no correction)",
@@ -81,8 +94,13 @@ METRICS = {
     "engine_starts_dp": "engine starts of the DP bound's control sequence",
     "engine_on_s_dp": "engine on time of the DP bound's control sequence",
     "soc_error_dp": "end minus start oil fraction of the DP bound's path (>= 0 up to the grid)",
-    "dp_backward_kg": "the backward pass's cost-to-go at the start state (the forward fuel agrees with it)",
+    "dp_backward_kg": "the backward pass's cost-to-go at the start state (the forward fuel agrees with it; it adds "
+                      "LAG_COST per m/s where the path falls behind, dp_lag_s > 0)",
     "dp_feasible": "1 where the DP found a feasible charge-sustaining path",
+    "dp_hardware_limited_s": "time in stages where the truck falls behind the trace at any oil fraction (its "
+                             "hardware's limit; the bound follows it as closely as the hardware can there)",
+    "dp_lag_s": "time in stages where the bound's path falls behind more than the hardware must (no command "
+                "sequence keeps up: typically the first launch from a low start charge)",
 }
 REPLAY_METRICS = {            # bound(..., replay=True)
     "mpg_dp_replay": "the DP's engine commands replayed in the quasi-static model itself (its engine speed dynamics "
@@ -132,7 +150,11 @@ class Settings:
 class Tables:
     """One design's DP problem on one cycle (leaves per design; shapes in the docs)."""
     dv_wheel: jnp.ndarray = state("(K, Nw) oil change of the HP accumulator over each stage from the wheel side", "m^3")
-    limited: jnp.ndarray = state("(K, Nw) 1 where the truck cannot follow the trace at that oil fraction", "-")
+    shortfall: jnp.ndarray = state("(K, Nw) the stage's summed speed shortfall behind the trace at that oil fraction "
+                                   "beyond the best (short_best); above STAGE_TOLERANCE the stage is not followed",
+                                   "m/s")
+    short_best: jnp.ndarray = state("(K,) the stage's summed speed shortfall at the best oil fraction: the "
+                                    "hardware's own limit, the same for any controller", "m/s")
     rows: jnp.ndarray = state("(C, N, 4) per control (0: off) and grid point: the pump's delivery into HP and the "
                               "engine's fuel rate, both firing (m^3/s, kg/s); the accessory motor's flow from HP "
                               "while the engine is not firing (m^3/s); the oil a start takes from HP (m^3)", "mixed")
@@ -157,6 +179,8 @@ class Path:
     control: jnp.ndarray = state("control (0 off, c: level c)", "-")
     fuel: jnp.ndarray = state("fuel over the stage", "kg")
     started: jnp.ndarray = state("1 where the engine starts in the stage", "-")
+    lag: jnp.ndarray = state("the stage's loss behind the trace beyond the hardware's best and STAGE_TOLERANCE",
+                             "m/s")
     feasible: jnp.ndarray = state("0 where the stage's transition is infeasible", "-")
 
 
@@ -277,18 +301,18 @@ def _engine_tables(pp: hy.Prepared, dp_node, levels: int):
 
 def _wheel_side(pp: hy.Prepared, scen: Scenario, ys, dtemp_acc, dtemp_res, n_stages: int, substeps: int, dt_model,
                 dtype):
-    """``(dv (K, Nw), limited (K, Nw))``: the quasi-static step with the engine held off and no accessories, the
-    accumulator pinned at each oil fraction of ``ys`` (gas on the adiabat), the vehicle on the trace at every
-    step's start; the engagement latch and the line flows carried step to step."""
+    """``(dv (K, Nw), shortfall (K, Nw), short_best (K,))``: the quasi-static step with the engine held off and no
+    accessories, the accumulator pinned at each oil fraction of ``ys`` (gas on the adiabat), the vehicle on the trace
+    at every step's start; the engagement latch and the line flows carried step to step. ``short_best``: the stage's
+    speed shortfall at the best of those oil fractions (the hardware's own limit)."""
     d = pp.design
     ws = d.replace(engine=d.engine.replace(accessory_power=jnp.asarray(0.0, dtype)))
     pw = pp.replace(design=ws)
     inputs = step_inputs(scen, ws, dt_model, dtype)
     s0 = hy.initial_state(pw, STRAIGHT, jnp.asarray(0.5, dtype), 0.0, dtype)
     # a step the machines cannot drive ends short of the trace (elsewhere on it, to rounding). Each step restarts on
-    # the trace, so a stage's shortfalls add up to the speed it would lose: a stage that loses more than a tenth of
-    # the EPA band (0.09 m/s) is not followed (a launch's first step, the machines engaging, loses far less)
-    tol = 0.1 * mx.TRACE_TOLERANCE_MPS
+    # the trace, so a stage's shortfalls add up to the speed it would lose; what counts against an oil fraction is
+    # its loss beyond the best any oil fraction does (no controller follows closer than the hardware can)
 
     def at(y, da, dr):
         acc = gas.GasState(oil_volume=y * pp.acc.oil_max, dtemp=da)
@@ -306,9 +330,10 @@ def _wheel_side(pp: hy.Prepared, scen: Scenario, ys, dtemp_acc, dtemp_res, n_sta
         def stage(carry, j):
             return lax.scan(sub, carry, j * substeps + jnp.arange(substeps))
         _, (dv, lim) = lax.scan(stage, (s0.q_pm, s0.clutch, s0.clutch_idle), jnp.arange(n_stages))
-        return jnp.sum(dv, axis=1), (jnp.sum(lim, axis=1) > tol).astype(dtype)
-    dv, lim = jax.vmap(at)(ys, dtemp_acc, dtemp_res)
-    return dv.T, lim.T
+        return jnp.sum(dv, axis=1), jnp.sum(lim, axis=1)
+    dv, short = jax.vmap(at)(ys, dtemp_acc, dtemp_res)                  # (Nw, K)
+    best = jnp.min(short, axis=0)
+    return dv.T, (short - best).T, best
 
 
 def tables(design, scen: Scenario, settings: Settings, dtype=jnp.float32) -> Tables:
@@ -327,13 +352,14 @@ def tables(design, scen: Scenario, settings: Settings, dtype=jnp.float32) -> Tab
     dp_node = _pressures(pp, y, da, dr)
     q_pump, fuel_rate, power = _engine_tables(pp, dp_node, st.levels)
     daw, drw = _adiabat(pp, y0, yw)
-    dv, lim = _wheel_side(pp, scen, yw, daw, drw, n_stages, st.substeps, st.dt / st.substeps, dtype)
+    dv, lim, short = _wheel_side(pp, scen, yw, daw, drw, n_stages, st.substeps, st.dt / st.substeps, dtype)
     pad = -n_stages % st.segment
     dv, lim = jnp.pad(dv, ((0, pad), (0, 0))), jnp.pad(lim, ((0, pad), (0, 0)))
+    short = jnp.pad(short, (0, pad))
     dp_safe = jnp.maximum(dp_node, 1e5)
     _, start_acc, _ = eng.start_cost(e, 1.0, 0.0)
     dt = jnp.asarray(st.dt, dtype)
-    return Tables(dv_wheel=dv, limited=lim,
+    return Tables(dv_wheel=dv, shortfall=lim, short_best=short,
                   rows=stack_rows(q_pump, fuel_rate,
                                   e.accessory_power / (dp_safe * d.hydraulics.accessory_motor_efficiency),
                                   start_acc / dp_safe), power=power, start_fuel=jnp.asarray(e.start_fuel, dtype),
@@ -359,16 +385,17 @@ def _rows_at(t: Tables, control, y):
 
 
 def _wheel_at(wheel_k, y):
-    """The wheel side's ``(dv, limited)`` (Nw, 2) of a stage at oil fraction ``y``."""
+    """The wheel side's ``(dv, shortfall)`` (Nw, 2) of a stage at oil fraction ``y``."""
     i, w = _cell(wheel_k.shape[0], y, 0.0, 1.0 / (wheel_k.shape[0] - 1))
     a, b = wheel_k[i], wheel_k[i + 1]
     return a + (b - a) * w[..., None]
 
 
 def transition(t: Tables, wheel_k, active, y, started, firing, control, first=None):
-    """``(y_next, fuel, ok)`` of ``control`` from oil fraction ``y`` over a stage whose wheel side is ``wheel_k``
-    (Nw, 2: oil change, limited); ``started`` and ``firing`` (0/1) from the latch; ``first``: the wheel side and
-    the rows at ``y`` when the caller has them (the grid). Broadcasts over its arguments."""
+    """``(y_next, fuel, ok, lag)`` of ``control`` from oil fraction ``y`` over a stage whose wheel side is ``wheel_k``
+    (Nw, 2: oil change, shortfall); ``started`` and ``firing`` (0/1) from the latch; ``first``: the wheel side and
+    the rows at ``y`` when the caller has them (the grid); ``lag`` the stage's loss behind the trace beyond the
+    hardware's best and :data:`STAGE_TOLERANCE` (m/s, at the midpoint). Broadcasts over its arguments."""
     phi = firing * jnp.where(started > 0.5, t.fire_start, 1.0)        # firing fraction of the stage
 
     def rate(wheel, rows):
@@ -379,12 +406,13 @@ def transition(t: Tables, wheel_k, active, y, started, firing, control, first=No
     wheel, rows = _wheel_at(wheel_k, y_mid), _rows_at(t, control, y_mid)
     y_next = jnp.where(active > 0.5, y + rate(wheel, rows), y)
     fuel = active * (started * t.start_fuel + t.dt * phi * rows[..., 1])
-    ok = ((y_next >= 0.0) & (y_next <= 1.0) & (wheel[..., 1] <= 1e-6)) | (active < 0.5)
-    return y_next, fuel, ok
+    ok = ((y_next >= 0.0) & (y_next <= 1.0)) | (active < 0.5)
+    lag = active * jnp.maximum(wheel[..., 1] - STAGE_TOLERANCE, 0.0)
+    return y_next, fuel, ok, lag
 
 
 def _choices(t: Tables, m: int, j_next, xs, y, e, c):
-    """``(total, y_next, fuel, feasible, next engine state, started)`` of every control from oil fraction ``y`` and
+    """``(total, y_next, fuel, feasible, next engine state, started, lag)`` of every control from oil fraction ``y`` and
     engine state ``e`` by control ``c`` (broadcasting: the backward pass asks all (E, C, N) at once, the forward one
     (C,)); the cost-to-go ``j_next`` (E, N) of the next stage on the grid."""
     wheel_k, active = xs
@@ -392,11 +420,11 @@ def _choices(t: Tables, m: int, j_next, xs, y, e, c):
     nxt, started, firing, tau, is_on = (jnp.asarray(a) for a in engine_states(m, n_c))
     dtype = t.rows.dtype
     st, fi = started[e, c].astype(dtype), firing[e, c].astype(dtype)
-    y1, fuel, ok = transition(t, wheel_k, active, y, st, fi, c)
+    y1, fuel, ok, lag = transition(t, wheel_k, active, y, st, fi, c)
     ok = ok & (_allowed(t, tau[e], is_on[e], c) | (active < 0.5))
     e1 = nxt[e, c]
-    total = jnp.where(ok, fuel + _lerp_rows(j_next, e1, y1, t.lo, t.h), PENALTY)
-    return total, y1, fuel, ok, e1, st
+    total = jnp.where(ok, fuel + LAG_COST * lag + _lerp_rows(j_next, e1, y1, t.lo, t.h), PENALTY)
+    return total, y1, fuel, ok, e1, st, lag
 
 
 def _allowed(t: Tables, tau, is_on, control):
@@ -426,17 +454,18 @@ def _bellman(t: Tables, m: int, j_next, xs):
     firing = (c > 0).astype(dtype)
     starts = jnp.arange(2, dtype=dtype)[:, None, None] * firing          # row 1: from off, the engine starts
     first = (_wheel_at(wheel_k, y), t.rows[None])
-    y1, fuel, ok = transition(t, wheel_k, active, y, starts, firing, c, first)         # (2, C, N)
+    y1, fuel, ok, lag = transition(t, wheel_k, active, y, starts, firing, c, first)    # (2, C, N)
     row = 1 - is_on.astype(jnp.int32)                                                  # (E,)
     ok = ok[row] & (_allowed(t, tau[:, None, None], is_on[:, None, None], c) | (active < 0.5))
-    total = jnp.where(ok, fuel[row] + _lerp_rows(j_next, nxt[:, :, None], y1[row], t.lo, t.h), PENALTY)
+    total = jnp.where(ok, (fuel + LAG_COST * lag)[row] + _lerp_rows(j_next, nxt[:, :, None], y1[row], t.lo, t.h),
+                      PENALTY)
     return jnp.minimum(jnp.min(total, axis=1), PENALTY)
 
 
 def _segments(t: Tables, seg: int):
     k = t.active.shape[0]
     split = lambda x: x.reshape((k // seg, seg) + x.shape[1:])
-    return split(jnp.stack([t.dv_wheel, t.limited], -1)), split(t.active)
+    return split(jnp.stack([t.dv_wheel, t.shortfall], -1)), split(t.active)
 
 
 def _segment_back(t: Tables, m: int, j_end, xs):
@@ -467,9 +496,9 @@ def forward(t: Tables, checkpoints, m: int, seg: int):
         def stage(state, x):
             y, e = state
             j_next, xs_k = x
-            total, y1, fuel, ok, e1, st = _choices(t, m, j_next, xs_k, y, e, jnp.arange(t.rows.shape[0]))
+            total, y1, fuel, ok, e1, st, lag = _choices(t, m, j_next, xs_k, y, e, jnp.arange(t.rows.shape[0]))
             c = jnp.argmin(total)
-            return (y1[c], e1[c]), Path(y=y, engine=e, control=c, fuel=fuel[c], started=st[c],
+            return (y1[c], e1[c]), Path(y=y, engine=e, control=c, fuel=fuel[c], started=st[c], lag=lag[c],
                                         feasible=(ok[c] & (total[c] < 0.5 * PENALTY)).astype(y.dtype))
         return lax.scan(stage, carry, (j_after, seg_xs))
     (y_end, _), path = lax.scan(segment, (t.y0, jnp.asarray(m - 1)), (checkpoints, _segments(t, seg)))
@@ -498,8 +527,10 @@ def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool, repla
             def one(d, soc0):
                 t = tables(d, scen.replace(soc0=soc0), settings, dtype)
                 path, y_end, j0 = solve(t, m, settings.segment)
-                out = dict(fuel=jnp.sum(path.fuel), starts=jnp.sum(path.started * t.active),
-                           on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
+                hw_limited = jnp.sum(t.dt * t.active * (t.short_best > STAGE_TOLERANCE))
+                lag_s = jnp.sum(t.dt * (path.lag > 0.0))
+                out = dict(fuel=jnp.sum(path.fuel), hw_limited=hw_limited, lag_s=lag_s,
+                           starts=jnp.sum(path.started * t.active), on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
                            y0=t.y0, j0=j0,
                            feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY))
                 if replay:
@@ -550,7 +581,9 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
            "engine_on_s_dp": out["on_time"].astype(np.float64),
            "soc_error_dp": (out["y_end"] - out["y0"]).astype(np.float64),
            "dp_backward_kg": out["j0"].astype(np.float64),
-           "dp_feasible": feasible.astype(np.float64)}
+           "dp_feasible": feasible.astype(np.float64),
+           "dp_hardware_limited_s": out["hw_limited"].astype(np.float64),
+           "dp_lag_s": out["lag_s"].astype(np.float64)}
     if replay:
         res.update({k: np.where(feasible, v, np.nan) for k, v in _replay_metrics(out["replay"], batch, n).items()})
     if keep_path:

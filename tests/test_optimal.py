@@ -27,7 +27,8 @@ def _tables(dv, limited, q_pump, fuel_rate, *, n=5, y0=0.5, start_fuel=3e-3, fir
     rows = op.stack_rows(jnp.asarray(np.vstack([zero, q])), jnp.asarray(np.vstack([zero, r])),
                          jnp.full(n, q_aux), jnp.full(n, start_dv))
     k = np.asarray(dv).shape[0]
-    return op.Tables(dv_wheel=jnp.asarray(dv, f), limited=jnp.asarray(limited, f), rows=rows,
+    return op.Tables(dv_wheel=jnp.asarray(dv, f), shortfall=jnp.asarray(limited, f), short_best=jnp.zeros(k, f),
+                     rows=rows,
                      power=jnp.arange(len(q_pump) + 1, dtype=f), start_fuel=jnp.asarray(start_fuel, f),
                      fire_start=jnp.asarray(fire_start, f), n_on=jnp.asarray(n_on, f), n_off=jnp.asarray(n_off, f),
                      oil_max=jnp.asarray(1.0, f), y0=jnp.asarray(y0, f), lo=jnp.asarray(0.0, f),
@@ -69,15 +70,15 @@ def test_dp_equals_brute_force_on_a_grid_aligned_problem():
     # minimum on time of 2 stages, a start's fuel, and the end at least at the start's oil
     dv = np.array([[-0.25] * 5, [0.0] * 5, [-0.5] * 5, [0.25] * 5, [-0.25] * 5, [0.0] * 5])
     limited = np.zeros_like(dv)
-    limited[2, :3] = 1.0                                    # stage 2: the truck falls behind at oil <= 0.5
+    limited[2, :3] = 1.0                                    # stage 2: the truck loses 1 m/s at oil <= 0.5
     q_pump, fuel_rate = [0.25, 0.5], [1.0e-3, 1.7e-3]
     t = _tables(dv, limited, q_pump, fuel_rate)
     grid_fuel = np.concatenate([[0.0], fuel_rate])
     grid_q = np.concatenate([[0.0], q_pump])
 
     def step(y, k, c, started):
-        # the DP reads the wheel side at the stage's midpoint oil fraction, interpolated between the flagged 0.5
-        # and the free 0.75: a stage of stage 2 is followed only where its midpoint is at 0.75 or above
+        # the DP reads the wheel side at the stage's midpoint oil fraction, its shortfall (1 m/s at 0.5, 0 at 0.75)
+        # interpolated: stage 2 is followed only where its midpoint is within 0.09 m/s of free, at 0.75 or above
         y1 = y + dv[k, 0] + grid_q[c]
         ok = 0.0 <= y1 <= 1.0 and not (limited[k, 0] and 0.5 * (y + y1) < 0.75 - 1e-9)
         return y1, started * 3e-3 + grid_fuel[c], ok
@@ -88,6 +89,14 @@ def test_dp_equals_brute_force_on_a_grid_aligned_problem():
         assert fuel == pytest.approx(best, rel=1e-9) and j0 == pytest.approx(best, rel=1e-9), (seg, seq)
         assert y_end >= 0.5 - 1e-12
     assert np.isfinite(best) and best > 0.0
+    # a stage no oil fraction follows (0.5 m/s short everywhere beyond the hardware's best): the soft constraint
+    # charges its lag beyond the tolerance once, on every path alike, so the commands and the fuel are unchanged
+    forced = limited.copy()
+    forced[0] += 0.5
+    fuel, j0, path, _ = _solve(_tables(dv, forced, q_pump, fuel_rate), 2, 2)
+    lag = 0.5 - op.STAGE_TOLERANCE
+    assert fuel == pytest.approx(best, rel=1e-9) and j0 == pytest.approx(best + op.LAG_COST * lag, rel=1e-9)
+    assert float(path.lag[0]) == pytest.approx(lag) and float(jnp.sum(path.lag)) == pytest.approx(lag)
 
 
 def test_dp_matches_brute_force_on_a_smooth_problem():
@@ -105,9 +114,9 @@ def test_dp_matches_brute_force_on_a_smooth_problem():
     tr = jax.jit(op.transition)
 
     def step(y, k, c, started):
-        y1, f, ok = tr(t, jnp.stack([t.dv_wheel[k], t.limited[k]], -1), t.active[k], jnp.asarray(y),
-                       jnp.asarray(float(started)), jnp.asarray(float(c > 0)), jnp.asarray(c))
-        return float(y1), float(f), bool(ok)
+        y1, f, ok, lag = tr(t, jnp.stack([t.dv_wheel[k], t.shortfall[k]], -1), t.active[k], jnp.asarray(y),
+                            jnp.asarray(float(started)), jnp.asarray(float(c > 0)), jnp.asarray(c))
+        return float(y1), float(f), bool(ok) and float(lag) == 0.0
 
     best, seq = _brute_force(t, 2, step)
     fuel, j0, path, y_end = _solve(t, 2, 3)
@@ -177,14 +186,13 @@ def test_dp_is_below_the_heuristic_and_ends_charge_sustaining(dp, udds_excerpt, 
 
 @pytest.mark.slow
 def test_dp_grid_convergence(dp, udds_excerpt, truck_designs):
-    fine = op.bound(udds_excerpt, truck_designs[:1], FINE)
+    fine = op.bound(udds_excerpt, truck_designs[:1], FINE, replay=False)
     # the SOC grid doubled moves the fuel by less than 0.5 %, and the forward pass comes closer to the backward one
     assert fine["fuel_kg_dp"][0] == pytest.approx(dp["fuel_kg_dp"][0], rel=0.005)
     assert fine["fuel_kg_dp"][0] == pytest.approx(fine["dp_backward_kg"][0], rel=0.005)
 
 
 def test_prescribed_engine_power_overrides_the_power_management():
-    import jax.numpy as jnp
     from hydrojax.control.power_management import prescribed
     req, p = prescribed(jnp.asarray(1.0), jnp.asarray(3e4), jnp.asarray(jnp.nan), 5e4)
     assert float(req) == 1.0 and float(p) == 3e4
