@@ -72,14 +72,16 @@ from .simulate import _trace_at, batched, shard_batch, step_inputs
 from . import vehicle as veh
 
 __all__ = ["Settings", "Tables", "Path", "PENALTY", "STAGE_TOLERANCE", "LAG_COST", "METRICS", "REPLAY_METRICS",
-           "CYCLE_METRICS", "COMBINED_METRICS", "control_gap", "engine_states", "tables", "transition", "backward",
-           "forward", "solve", "bound", "replay"]
+           "CYCLE_METRICS", "COMBINED_METRICS", "GAP_MIN_DISTANCE", "control_gap", "trace_distance", "engine_states",
+           "tables", "transition", "backward", "forward", "solve", "bound", "replay"]
 
 PENALTY = 1.0e3       # kg: the cost of an infeasible state; a cost-to-go above half of it means "no feasible path"
-# m/s: the speed a stage may lose behind the trace beyond the hardware's best (summed over its steps, each restarted
-# on the trace): a tenth of the EPA band. A launch's first step, the machines engaging, loses far less; a tolerance
-# per step instead would depend on the step
-STAGE_TOLERANCE = 0.1 * mx.TRACE_TOLERANCE_MPS
+# m/s: the speed a stage may lose behind the trace beyond the hardware's best at any oil fraction (summed over its
+# steps, each restarted on the trace): interpolation noise only. The loss is not carried to the next stage, so a
+# tolerance is a speed the bound could shed every stage for free: 0.09 m/s (a tenth of the EPA band) let it cruise
+# HWFET at too low a pressure and moved the bound +28 % from dt 1 s to 0.5 s; 2 mm/s a stage is worth about 0.1 kW
+# at highway speed
+STAGE_TOLERANCE = 0.002
 # kg per m/s: the cost of a stage's loss beyond that tolerance (a soft constraint: 1 mm/s costs 100 g, some forty
 # stages' fuel, so no fuel saving buys a lag; a few forced stages of 0.3 m/s stay well below PENALTY): the bound falls
 # behind only where no command sequence keeps up, as at a launch right after the start on a design whose start
@@ -114,17 +116,30 @@ REPLAY_METRICS = {            # bound(..., replay=True)
 
 # what a sweep with scenarios.optimal writes per cycle (<cycle>.<metric>) and combined (combined.<metric>)
 CYCLE_METRICS = {**METRICS, "control_gap": "mpg_dp / mpg_raw - 1: what a better engine controller could still win "
-                                           "on that design and cycle over the sweep's heuristic run (mpg_raw)"}
+                                           "on that design and cycle over the sweep's heuristic run (mpg_raw); NaN "
+                                           "where that run fell behind (control_gap())"}
 COMBINED_METRICS = {"mpg_dp": "55/45 harmonic combination of udds.mpg_dp and hwfet.mpg_dp",
                     "mpg_label_dp": "the label combination of udds.mpg_label_dp and hwfet.mpg_label_dp",
                     "control_gap": "combined.mpg_dp / combined.mpg_raw - 1"}
 
 
-def control_gap(mpg_dp, mpg_raw):
-    """``mpg_dp / mpg_raw - 1`` (NaN where either is missing or not positive)."""
+# the share of the trace's distance a heuristic run must cover for its control gap to be defined: below it, the run
+# leaned on EPA's full-pedal excuse for long (the paper sweep's gap stays above +3.8 % up to 5 % short on UDDS and
+# turns negative beyond, reports/optimal.md)
+GAP_MIN_DISTANCE = 0.98
+
+
+def control_gap(mpg_dp, mpg_raw, distance_m=None, trace_distance_m=None):
+    """``mpg_dp / mpg_raw - 1``: NaN where either is missing or not positive, and where the heuristic run drove
+    less than :data:`GAP_MIN_DISTANCE` of the trace's distance ``trace_distance_m`` (``distance_m`` its own): it
+    leaned on EPA's full-pedal excuse to fall behind (40 CFR 86.115-78(b)(1)) and so did less work than the bound,
+    which follows the trace as closely as the hardware can; the two answer different tasks there."""
     a, b = np.asarray(mpg_dp, np.float64), np.asarray(mpg_raw, np.float64)
+    ok = (a > 0.0) & (b > 0.0) & np.isfinite(a) & np.isfinite(b)
+    if distance_m is not None:
+        ok &= np.asarray(distance_m, np.float64) >= GAP_MIN_DISTANCE * float(trace_distance_m)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where((a > 0.0) & (b > 0.0) & np.isfinite(a) & np.isfinite(b), a / b - 1.0, np.nan)
+        return np.where(ok, a / b - 1.0, np.nan)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -530,7 +545,8 @@ def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool, repla
                 hw_limited = jnp.sum(t.dt * t.active * (t.short_best > STAGE_TOLERANCE))
                 lag_s = jnp.sum(t.dt * (path.lag > 0.0))
                 out = dict(fuel=jnp.sum(path.fuel), hw_limited=hw_limited, lag_s=lag_s,
-                           starts=jnp.sum(path.started * t.active), on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
+                           starts=jnp.sum(path.started * t.active),
+                           on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
                            y0=t.y0, j0=j0,
                            feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY))
                 if replay:
@@ -569,7 +585,7 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
     scen = scenario.replace(trace=jnp.asarray(scenario.trace, dtype), soc0=soc0)
     fn = _program(settings, (scenario.name, scenario.duration_s, scen.trace.shape), m, dtype, keep_path, replay)
     out = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], fn(batch, scen))
-    dist = _distance(scenario, settings)
+    dist = trace_distance(scenario, settings)
     fuel = out["fuel"].astype(np.float64)
     feasible = out["feasible"] > 0.5
     density = np.asarray(batch.engine.fuel_density, np.float64)[:n]
@@ -639,7 +655,7 @@ def replay(scenario: Scenario, designs, power, settings: Settings = Settings(), 
     return _replay_metrics(fn(cast_floats(batch, dtype), jnp.asarray(power, dtype), soc0), batch, n)
 
 
-def _distance(scenario: Scenario, settings: Settings) -> float:
+def trace_distance(scenario: Scenario, settings: Settings = Settings()) -> float:
     """The trace's distance over the DP's stages (m): trapezoids at the wheel side's steps, as the model rolls."""
     dt = settings.dt / settings.substeps
     k = int(round(scenario.duration_s / settings.dt)) * settings.substeps

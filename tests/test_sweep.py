@@ -366,8 +366,14 @@ def test_an_optimal_sweep_bounds_every_design_and_reports_the_second_front(tmp_p
         assert np.all(designs[f"{cyc}.dp_feasible"] == 1.0)
         # no controller burns less than the bound (the heuristic's fuel charge-sustaining corrected)
         assert np.all(designs[f"{cyc}.fuel_kg_dp"] <= designs[f"{cyc}.fuel_kg_corrected"] * (1 + 1e-6))
+        # the gap where the heuristic drove the trace (else NaN: it fell behind at full pedal, a different task)
+        from hydrojax import optimal as op
+        from hydrojax.scenarios import drive_cycle
+        drove = designs[f"{cyc}.distance_m"] >= op.GAP_MIN_DISTANCE * op.trace_distance(drive_cycle(cycles[0]))
         gap = designs[f"{cyc}.mpg_dp"] / designs[f"{cyc}.mpg_raw"] - 1.0
-        assert np.allclose(designs[f"{cyc}.control_gap"], gap) and np.all(designs[f"{cyc}.control_gap"] >= 0.0)
+        assert drove.sum() >= 4 and designs.loc[~drove, f"{cyc}.control_gap"].isna().all()
+        assert np.allclose(designs.loc[drove, f"{cyc}.control_gap"], gap[drove])
+        assert np.all(designs.loc[drove, f"{cyc}.control_gap"] >= 0.0)
         # the conventional truck has no engine controller to bound: its row has no value
         assert df.loc[df.kind == "conventional", f"{cyc}.mpg_dp"].isna().all()
     report = (out / "report.md").read_text()
@@ -376,7 +382,6 @@ def test_an_optimal_sweep_bounds_every_design_and_reports_the_second_front(tmp_p
     # show draws the design's DP trajectory beside its heuristic run
     from hydrojax.sweep import show
     from hydrojax.sweep.config import load_config as load
-    from hydrojax.scenarios import drive_cycle
     traj = show._optimal(load(cfg), drive_cycle(cycles[0]), show._design(load(cfg), "d00001"))
     assert traj["y"].shape == traj["power"].shape == (60,) and abs(traj["y"][0] - traj["y"][-1]) < 0.2
     assert traj["mpg"] == pytest.approx(designs.set_index("design_id").loc["d00001", "udds60.mpg_dp"], rel=1e-6)

@@ -68,7 +68,8 @@ def step_study(design):
     return rows, refrow, ref
 
 
-def _sweep_designs(config, n):
+def sweep_designs(config, n):
+    """(config, variations, designs): the first ``n`` designs of a sweep config that pass its rules."""
     from ..design import check_rules
     from ..sweep.config import load_config, variations
     from ..sweep.runner import build_design
@@ -280,7 +281,7 @@ def _main(argv) -> int:
     steps, refrow, ref_paper = step_study(paper_design())
     qs_paper = _runs([paper_design()], DT["cycle"], DT["acceleration"], QUASI_STATIC)
     _plot_steps(steps, os.path.join(args.out, "fidelity_step.png"))
-    cfg, _var, designs = _sweep_designs(args.config, args.designs)
+    cfg, _var, designs = sweep_designs(args.config, args.designs)
     print(f"{len(designs)} designs, dynamic ...", flush=True)
     dyn = _runs(designs, None, None)
     summaries = []

@@ -54,13 +54,17 @@ SCREEN_FRONT = 16            # the front size a screen's estimate assumes (the p
 # stacking 0.9 ms (cProfile of a 512-design chunk of sweeps/sensitivity.toml, 2-core CPU). It is a third of a
 # quasi-static sweep's time, a few per cent of a dynamic one's.
 HOST_S_PER_DESIGN = 0.006
+# The DP bound (scenarios.optimal): wall seconds per design and second of cycle, 1024 designs on UDDS in one call
+# with the program compiled (reports/optimal.md, 2-core CPU)
+DP_S_PER_CYCLE_S = 2.6e-4
 
 
 def _estimate(cfg, n):
     """Rough run time: simulated design-seconds over the reference throughput (:data:`REFERENCE_RATE`), the
     quasi-static scenarios' at their longer steps (:data:`QUASI_STATIC_STEP_COST`); a screen adds its dynamic
     re-runs (:data:`SCREEN_FRONT` plus ``run.screen_neighbours`` designs); every design its host time
-    (:data:`HOST_S_PER_DESIGN`). Returns (s, the overall design-s/s it assumes)."""
+    (:data:`HOST_S_PER_DESIGN`), and with ``scenarios.optimal`` its DP bounds (:data:`DP_S_PER_CYCLE_S`). Returns
+    (s, the overall design-s/s it assumes)."""
     import hydrojax as hj
     from ..models.quasi_static import DT
     scen = [(hj.drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
@@ -76,6 +80,8 @@ def _estimate(cfg, n):
     else:
         sim = (padded + 2) * cost
     sim += n * HOST_S_PER_DESIGN
+    if cfg.optimal:                                  # the bound of every design (and the paper's) on every cycle
+        sim += (padded + 1) * DP_S_PER_CYCLE_S * sum(s for s, kind in scen if kind == "cycle")
     return sim + 15.0 * len(cfg.scenario_names), n * seconds / max(sim, 1e-12)
 
 

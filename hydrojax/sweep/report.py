@@ -398,19 +398,25 @@ def _dp_section(sw: _Sweep, dp: _Sweep):
              "burns with that hardware on the quasi-static model, following the trace and ending with the "
              "accumulator's start oil. The control gap `mpg_dp / mpg_raw - 1` is what the SOC thermostat leaves "
              "on the table. In a dynamic or screen sweep `mpg_raw` comes from the dynamic model and `mpg_dp` from "
-             "the quasi-static one (their agreement: reports/fidelity.md).", "",
-             "| gap | ok designs | min | median | max | paper design | DP infeasible |",
-             "|---|---|---|---|---|---|---|"]
+             "the quasi-static one (their agreement: reports/fidelity.md). The gap is left out (NaN) where the "
+             "heuristic run drove less than 98 % of the trace's distance (`optimal.GAP_MIN_DISTANCE`): it fell "
+             "behind at full pedal, which EPA excuses, and did less work than the bound, which follows the trace "
+             "as closely as the hardware can.", "",
+             "| gap | designs with a gap | min | median | max | paper design | heuristic fell behind (no gap) "
+             "| DP infeasible |", "|---|---|---|---|---|---|---|---|"]
     for g in _gap_columns(sw):
         v = 100.0 * _numeric(sw.df[g])
         good = sw.is_design & sw.ok & np.isfinite(v)
         feas_col = g.replace("control_gap", "dp_feasible")
         infeasible = (int((sw.is_design & sw.ok & (_numeric(sw.df[feas_col]) < 0.5)).sum())
                       if feas_col in sw.df else "")
+        mpg_col = g.replace("control_gap", "mpg_dp")
+        behind = (int((sw.is_design & sw.ok & np.isfinite(_numeric(sw.df[mpg_col])) & ~np.isfinite(v)).sum())
+                  if mpg_col in sw.df else "")
         paper = _fmt(v[sw.refs["paper"][0]], 3) + " %" if "paper" in sw.refs else "n/a"
         lines.append(f"| `{g}` | {int(good.sum())} | " + (" | ".join(
             f"{_fmt(f(v[good]), 3)} %" for f in (np.min, np.median, np.max)) if good.any() else "n/a | n/a | n/a")
-            + f" | {paper} | {infeasible} |")
+            + f" | {paper} | {behind} | {infeasible} |")
     both = int((sw.front & dp.front).sum())
     objectives = ", ".join(f"`{m}` ({s})" for m, s in zip(dp.metrics, dp.senses))
     lines += ["", f"The second front ranks the designs on their bounds ({objectives}): "

@@ -100,9 +100,11 @@ def _combined(row: dict):
         u, h = row.get(f"udds.{m}"), row.get(f"hwfet.{m}")
         if u is not None and h is not None:
             row[f"combined.{m}"] = float(combined(u, h)) if u > 0 and h > 0 else float("nan")
-    if "combined.mpg_dp" in row:
+    if "combined.mpg_dp" in row:                     # defined where both cycles' gaps are
         from ..optimal import control_gap
-        row["combined.control_gap"] = float(control_gap(row["combined.mpg_dp"], row["combined.mpg_raw"]))
+        both = all(np.isfinite(row.get(f"{c}.control_gap", np.nan)) for c in ("udds", "hwfet"))
+        row["combined.control_gap"] = float(control_gap(row["combined.mpg_dp"], row["combined.mpg_raw"])) if both \
+            else float("nan")
 
 
 def _handling(cfg, designs):
@@ -159,7 +161,8 @@ def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios, fidelity):
         for name, sc in scenarios:
             if sc.kind == "cycle":
                 dp = optimal.bound(sc, batch, dtype=dtype, replay=False)
-                dp["control_gap"] = optimal.control_gap(dp["mpg_dp"], per_scen[name]["mpg_raw"])
+                dp["control_gap"] = optimal.control_gap(dp["mpg_dp"], per_scen[name]["mpg_raw"],
+                                                        per_scen[name]["distance_m"], optimal.trace_distance(sc))
                 per_scen[name].update(dp)
     if cfg.handling:
         per_scen["handling"] = _handling(cfg, designs)
@@ -474,8 +477,8 @@ def config_json(cfg: SweepConfig) -> dict:
     return dict(name=cfg.name, path=cfg.path, base=cfg.base, data=cfg.data, method=cfg.method, samples=cfg.samples,
                 seed=cfg.seed, ranges={k: list(v) for k, v in cfg.ranges.items()}, grid=cfg.grid,
                 choices=cfg.choices, cycles=cfg.cycles, acceleration=cfg.acceleration, objectives=cfg.objectives,
-                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, optimal=cfg.optimal, tune=cfg.tune, dt=cfg.dt,
-                dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
+                constraints=cfg.constraints, chunk=cfg.chunk, handling=cfg.handling, optimal=cfg.optimal,
+                tune=cfg.tune, dt=cfg.dt, dtype=cfg.dtype, color_by=cfg.color_by, fidelity=cfg.fidelity,
                 screen_neighbours=cfg.screen_neighbours, scramble=cfg.scramble, optimization=cfg.optimization,
                 sensitivity=cfg.sensitivity, analysis_metrics=cfg.analysis_metrics, levels=cfg.levels,
                 resamples=cfg.resamples, confidence=cfg.confidence)

@@ -1,0 +1,401 @@
+"""The DP fuel bound against the heuristic controller: ``reports/optimal.md`` (#18).
+
+Usage: ``python -m hydrojax.reports.optimal [--config sweeps/paper.toml] [--designs 1024] [--out reports]``.
+Everything is computed here in one process: the paper design's bound on UDDS and HWFET beside its heuristic run on
+the same (quasi-static) model and the conventional truck, the DP's commands replayed in the model, the bound's grid
+and step convergence, and the control gap ``mpg_dp / mpg_raw - 1`` over the first ``--designs`` designs of the sweep
+config with the run time of their DP on UDDS (the figure #18 asks for: 1024 designs within 5 minutes on 2 cores).
+Per design: ``optimal_designs.csv``; the plot: ``optimal_gap.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from ..devices import use_host_devices
+from ..fileio import pyplot, save_figure, write_atomic
+
+CYCLES = ("udds", "hwfet")
+# the convergence study: one setting changed at a time from the defaults
+VARIANTS = (("defaults", {}), ("soc_points 201", dict(soc_points=201)), ("soc_points 401", dict(soc_points=401)),
+            ("dt 0.5 s (substeps 2)", dict(dt=0.5, substeps=2)), ("substeps 8", dict(substeps=8)),
+            ("levels 20", dict(levels=20)), ("wheel_points 41", dict(wheel_points=41)))
+
+
+class _CompileClock:
+    """XLA compile seconds since construction (jax.monitoring), to split a cold run's wall time."""
+
+    def __init__(self):
+        from jax import monitoring
+        self.s = 0.0
+
+        def listen(event, duration, **_):
+            if event == "/jax/core/compile/backend_compile_duration":
+                self.s += duration
+        monitoring.register_event_duration_secs_listener(listen)
+
+
+def _heuristic(designs, cycles):
+    """The SOC thermostat on the quasi-static model at its cycle step: metrics per cycle."""
+    import hydrojax as hj
+    from ..models import QUASI_STATIC
+    from ..models.quasi_static import DT
+    return {c: hj.simulate(hj.drive_cycle(c), designs, dt=DT["cycle"], model=QUASI_STATIC)[0] for c in cycles}
+
+
+def paper_rows():
+    """The paper design on each cycle: the bound (with its replay), the heuristic, the conventional truck."""
+    import hydrojax as hj
+    from .. import optimal as op
+    from ..conventional import conventional_design
+    from ..design import paper_design
+    p = paper_design()
+    heur = _heuristic([p], CYCLES)
+    rows = {}
+    for c in CYCLES:
+        dp = op.bound(hj.drive_cycle(c), [p])
+        conv, _ = hj.simulate(hj.drive_cycle(c), [conventional_design()], dt=0.01)
+        h = heur[c]
+        rows[c] = dict(
+            mpg_dp=dp["mpg_dp"][0], mpg_label_dp=dp["mpg_label_dp"][0], fuel_kg_dp=dp["fuel_kg_dp"][0],
+            dp_backward_kg=dp["dp_backward_kg"][0], engine_starts_dp=dp["engine_starts_dp"][0],
+            engine_on_s_dp=dp["engine_on_s_dp"][0], soc_error_dp=dp["soc_error_dp"][0], dp_lag_s=dp["dp_lag_s"][0],
+            mpg_dp_replay=dp["mpg_dp_replay"][0], soc_error_dp_replay=dp["soc_error_dp_replay"][0],
+            lag_dp_replay_mps=dp["lag_dp_replay_mps"][0],
+            mpg_raw=h["mpg_raw"][0], mpg_label=h["mpg_label"][0], fuel_kg=h["fuel_kg"][0],
+            fuel_kg_corrected=h["fuel_kg_corrected"][0], engine_starts=h["engine_starts"][0],
+            soc_change=h["soc_end"][0] - h["soc_start"][0], flags=int(h["flags"][0]),
+            conventional_mpg=conv["mpg_raw"][0], conventional_mpg_label=conv["mpg_label"][0])
+        rows[c]["control_gap"] = float(op.control_gap(rows[c]["mpg_dp"], rows[c]["mpg_raw"], h["distance_m"][0],
+                                                      op.trace_distance(hj.drive_cycle(c))))
+    return {c: {k: float(v) for k, v in r.items()} for c, r in rows.items()}
+
+
+def convergence_rows():
+    """The paper design's bound (fuel, MPG, forward against backward) per discretisation variant and cycle."""
+    import hydrojax as hj
+    from .. import optimal as op
+    from ..design import paper_design
+    p = paper_design()
+    rows = []
+    for label, kw in VARIANTS:
+        row = dict(variant=label)
+        for c in CYCLES:
+            t0 = time.perf_counter()
+            dp = op.bound(hj.drive_cycle(c), [p], op.Settings(**kw), replay=False)
+            row[f"{c}_mpg_dp"] = float(dp["mpg_dp"][0])
+            row[f"{c}_fuel_kg_dp"] = float(dp["fuel_kg_dp"][0])
+            row[f"{c}_forward_vs_backward_pct"] = float(100.0 * (dp["fuel_kg_dp"][0] / dp["dp_backward_kg"][0] - 1))
+            row[f"{c}_soc_error"] = float(dp["soc_error_dp"][0])
+            row[f"{c}_wall_s"] = time.perf_counter() - t0
+        rows.append(row)
+    return rows
+
+
+def sweep_study(config, n):
+    """The first ``n`` valid designs of the sweep config: the bound on each cycle (UDDS timed, cold and warm), the
+    heuristic on the same model, and the control gap."""
+    import hydrojax as hj
+    from .. import optimal as op
+    from .fidelity import sweep_designs
+    cfg, var, designs = sweep_designs(config, n)
+    heur = _heuristic(designs, CYCLES)
+    clock = _CompileClock()
+    out, timing = {}, {}
+    for c in CYCLES:
+        c0, t0 = clock.s, time.perf_counter()
+        out[c] = op.bound(hj.drive_cycle(c), designs, replay=False)
+        timing[c] = dict(wall_s=time.perf_counter() - t0, compile_s=clock.s - c0)
+    t0 = time.perf_counter()
+    op.bound(hj.drive_cycle("udds"), designs, replay=False)          # warm: the same program again
+    timing["udds"]["warm_s"] = time.perf_counter() - t0
+    return cfg, var, designs, heur, out, timing
+
+
+def _gap_table(var, heur, dp):
+    """Per design and cycle: the bound, the heuristic, the gap; and whether the heuristic run is valid."""
+    import pandas as pd
+    from ..metrics import combined
+    df = pd.DataFrame(var)
+    for c in CYCLES:
+        df[f"{c}.mpg_dp"] = dp[c]["mpg_dp"]
+        df[f"{c}.mpg_label_dp"] = dp[c]["mpg_label_dp"]
+        df[f"{c}.fuel_kg_dp"] = dp[c]["fuel_kg_dp"]
+        df[f"{c}.engine_starts_dp"] = dp[c]["engine_starts_dp"]
+        df[f"{c}.dp_feasible"] = dp[c]["dp_feasible"]
+        df[f"{c}.dp_lag_s"] = dp[c]["dp_lag_s"]
+        df[f"{c}.dp_hardware_limited_s"] = dp[c]["dp_hardware_limited_s"]
+        df[f"{c}.distance_m"] = heur[c]["distance_m"]
+        df[f"{c}.trace_s_excused"] = heur[c]["trace_s_excused"]
+        df[f"{c}.mpg_raw"] = heur[c]["mpg_raw"]
+        df[f"{c}.fuel_kg_corrected"] = heur[c]["fuel_kg_corrected"]
+        df[f"{c}.engine_starts"] = heur[c]["engine_starts"]
+        df[f"{c}.flags"] = heur[c]["flags"]
+    for m in ("mpg_raw", "mpg_dp", "mpg_label_dp"):
+        df[f"combined.{m}"] = np.asarray(combined(df[f"udds.{m}"].to_numpy(), df[f"hwfet.{m}"].to_numpy()))
+    df["valid"] = (df["udds.flags"] == 0) & (df["hwfet.flags"] == 0)
+    return _with_gaps(df)
+
+
+def _with_gaps(df):
+    """The control gaps of the table's rows (optimal.control_gap: NaN where the heuristic fell behind)."""
+    import hydrojax as hj
+    from .. import optimal as op
+    for c in CYCLES:
+        df[f"{c}.control_gap"] = op.control_gap(df[f"{c}.mpg_dp"], df[f"{c}.mpg_raw"], df[f"{c}.distance_m"],
+                                                op.trace_distance(hj.drive_cycle(c)))
+    both = np.isfinite(df["udds.control_gap"]) & np.isfinite(df["hwfet.control_gap"])
+    df["combined.control_gap"] = np.where(both, op.control_gap(df["combined.mpg_dp"], df["combined.mpg_raw"]), np.nan)
+    return df
+
+
+def _spearman(x, y):
+    import pandas as pd
+    ok = np.isfinite(x) & np.isfinite(y)
+    return float(pd.Series(x[ok]).rank().corr(pd.Series(y[ok]).rank())) if ok.sum() > 2 else float("nan")
+
+
+def _plot_gap(df, varied, path):
+    import pandas as pd
+    plt = pyplot()
+    gaps = [f"{c}.control_gap" for c in CYCLES] + ["combined.control_gap"]
+    fig, axes = plt.subplots(len(gaps), len(varied), figsize=(2.9 * len(varied), 2.5 * len(gaps)), squeeze=False)
+    ok = df["valid"].to_numpy()
+    jitter = np.random.default_rng(0).uniform(-0.25, 0.25, len(df))
+    for j, v in enumerate(varied):
+        col = df[v]
+        numeric = pd.api.types.is_numeric_dtype(col)
+        if numeric:
+            x = col.to_numpy(float)
+        else:
+            cats = sorted(set(col.astype(str)))
+            x = np.array([cats.index(s) for s in col.astype(str)], float) + jitter
+        for i, g in enumerate(gaps):
+            ax = axes[i, j]
+            y = 100.0 * df[g].to_numpy(float)
+            ax.scatter(x[ok], y[ok], s=3, lw=0, alpha=0.5, rasterized=True)
+            if not numeric:
+                ax.set_xticks(range(len(cats)))
+                ax.set_xticklabels(cats, fontsize=7)
+            ax.set_xlabel(v, fontsize=7)
+            ax.set_ylabel(f"{g} (%)", fontsize=7)
+            ax.tick_params(labelsize=6)
+            ax.grid(alpha=0.3)
+    fig.suptitle("control gap mpg_dp / mpg_raw - 1 (quasi-static model, valid heuristic runs) against each varied "
+                 "input", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=90)
+    plt.close(fig)
+
+
+def _f(x, nd=4):
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}g}"
+
+
+def report(paper, conv_rows, df, varied, timing, n_designs, wall):
+    import hydrojax as hj
+    import pandas as pd
+    from .. import optimal as op
+    s = op.Settings()
+    trace_km = {c: op.trace_distance(hj.drive_cycle(c), s) / 1000.0 for c in CYCLES}
+    lines = ["# The DP fuel bound: the best each design can do", "",
+             "Generated by `python -m hydrojax.reports.optimal` (every number below is computed in that run; "
+             f"{wall / 60:.0f} min on this machine). The bound (`hydrojax.optimal`, docs/model.md section 27) is the "
+             "least fuel any engine controller could burn on the cycle with the design's hardware, on the "
+             "quasi-static model, following the trace, ending with at least the accumulator's start oil (no "
+             "correction). Defaults: stages of "
+             f"{s.dt:g} s ({s.substeps} wheel-side steps each), {s.soc_points} oil-fraction grid points, {s.levels} "
+             f"engine power levels on the min-BSFC line besides off, the wheel side at {s.wheel_points} oil "
+             "fractions. The heuristic is the sweep's SOC thermostat on the same quasi-static model at its cycle "
+             "step (0.25 s), charge-sustaining corrected (`mpg_raw`).", "",
+             "## The paper design", "",
+             "| | UDDS | HWFET |", "|---|---|---|"]
+    u, h = paper["udds"], paper["hwfet"]
+    table = [("DP bound `mpg_dp`", "mpg_dp", 4), ("DP bound, label `mpg_label_dp`", "mpg_label_dp", 4),
+             ("DP fuel (kg)", "fuel_kg_dp", 4), ("backward pass's cost-to-go at the start (kg)", "dp_backward_kg", 4),
+             ("DP engine starts", "engine_starts_dp", 3), ("DP engine on time (s)", "engine_on_s_dp", 4),
+             ("DP end - start oil fraction", "soc_error_dp", 3),
+             ("heuristic `mpg_raw`", "mpg_raw", 4), ("heuristic `mpg_label`", "mpg_label", 4),
+             ("heuristic fuel, CS-corrected (kg)", "fuel_kg_corrected", 4),
+             ("heuristic engine starts", "engine_starts", 3), ("heuristic end - start SOC", "soc_change", 3),
+             ("**control gap** `mpg_dp / mpg_raw - 1`", "control_gap", 3),
+             ("conventional truck `mpg_raw` (dynamic model)", "conventional_mpg", 4),
+             ("DP's commands replayed in the model, `mpg_dp_replay` (CS-corrected)", "mpg_dp_replay", 4),
+             ("replay end - start oil fraction", "soc_error_dp_replay", 3),
+             ("replay's largest shortfall behind the trace (m/s)", "lag_dp_replay_mps", 3)]
+    for label, key, nd in table:
+        if key == "control_gap":
+            lines.append(f"| {label} | **{100 * u[key]:.1f} %** | **{100 * h[key]:.1f} %** |")
+        else:
+            lines.append(f"| {label} | {_f(u[key], nd)} | {_f(h[key], nd)} |")
+    lines += ["",
+              f"On UDDS the bound burns {100 * (1 - u['fuel_kg_dp'] / u['fuel_kg_corrected']):.1f} % less fuel "
+              f"than the thermostat with {u['engine_starts_dp']:.0f} engine starts against "
+              f"{u['engine_starts']:.0f}: the thermostat's dead band cycles the engine at each SOC swing, and each "
+              "start costs its fuel and its spin-up; the bound runs the engine in fewer, longer bursts at the "
+              f"levels of least fuel per stored joule. On HWFET the gap is {100 * h['control_gap']:.1f} %: the "
+              "engine runs most of the cycle under either controller, and what the bound saves is the choice of "
+              "level. The bound over the conventional truck: "
+              f"{100 * (u['mpg_dp'] / u['conventional_mpg'] - 1):.0f} % on UDDS, "
+              f"{100 * (h['mpg_dp'] / h['conventional_mpg'] - 1):.0f} % on HWFET.", "",
+              "The forward pass's fuel (a real command sequence through the DP's transition) against the backward "
+              f"pass's promise: {100 * (u['fuel_kg_dp'] / u['dp_backward_kg'] - 1):+.2f} % on UDDS, "
+              f"{100 * (h['fuel_kg_dp'] / h['dp_backward_kg'] - 1):+.2f} % on HWFET. The end holds at least the "
+              "start's oil (the terminal constraint); above it where the cycle's last braking, which the fixed "
+              "hydraulic-first blend sends into the accumulator, leaves more than the engine-off path can spend "
+              "(HWFET: that surplus is not credited, so the bound there is conservative by its value).", "",
+              "The replay runs the DP's engine commands, stage by stage, in the quasi-static model itself (its gas "
+              "relaxation to the wall, the engine's speed dynamics and the latch), open loop: it follows the trace "
+              "and, corrected as the heuristic is, lands within "
+              f"{100 * abs(u['mpg_dp_replay'] / u['mpg_dp'] - 1):.1f} % (UDDS) and "
+              f"{100 * abs(h['mpg_dp_replay'] / h['mpg_dp'] - 1):.1f} % (HWFET) of the bound; its end SOC drifts "
+              "(open loop, what the DP's reduced state leaves out, docs/model.md section 27), which the correction "
+              "prices.", "",
+              "## Grid and step convergence (the paper design)", "",
+              "One setting changed at a time; MPG of the bound, its change against the defaults, and the forward "
+              "pass against the backward one.", "",
+              "| variant | UDDS mpg_dp | change | fwd - bwd | HWFET mpg_dp | change | fwd - bwd | wall s (both) |",
+              "|---|---|---|---|---|---|---|---|"]
+    base = conv_rows[0]
+    for r in conv_rows:
+        cu = 100 * (r["udds_mpg_dp"] / base["udds_mpg_dp"] - 1)
+        ch = 100 * (r["hwfet_mpg_dp"] / base["hwfet_mpg_dp"] - 1)
+        lines.append(f"| {r['variant']} | {r['udds_mpg_dp']:.3f} | {cu:+.2f} % | "
+                     f"{r['udds_forward_vs_backward_pct']:+.2f} % | {r['hwfet_mpg_dp']:.3f} | {ch:+.2f} % | "
+                     f"{r['hwfet_forward_vs_backward_pct']:+.2f} % | {r['udds_wall_s'] + r['hwfet_wall_s']:.0f} |")
+    grid2 = conv_rows[1]
+    lines += ["", f"The SOC grid doubled moves the bound by "
+              f"{100 * abs(grid2['udds_fuel_kg_dp'] / base['udds_fuel_kg_dp'] - 1):.2f} % (UDDS) and "
+              f"{100 * abs(grid2['hwfet_fuel_kg_dp'] / base['hwfet_fuel_kg_dp'] - 1):.2f} % (HWFET) in fuel. "
+              "Each variant's wall time includes its own compile (a new grid is a new program).", ""]
+    valid = df["valid"].to_numpy()
+    n_valid = int(valid.sum())
+    feas = (df["udds.dp_feasible"] > 0.5) & (df["hwfet.dp_feasible"] > 0.5)
+    lines += ["## The control gap across the paper sweep", "",
+              f"The first {n_designs} designs of `sweeps/paper.toml` (its LHS around the paper design, four "
+              f"engagement modes, 4WD and FWD): {n_valid} have heuristic runs without flags on both cycles, "
+              f"{int(feas.sum())} a feasible bound on both. The gap is defined where the heuristic drove at least "
+              f"{100 * op.GAP_MIN_DISTANCE:g} % of the trace's distance (`optimal.control_gap`; why: below); the "
+              "combined gap where both cycles' are.", "",
+              "| gap | designs | min | 10 % | median | 90 % | max |", "|---|---|---|---|---|---|---|"]
+    for g in [f"{c}.control_gap" for c in CYCLES] + ["combined.control_gap"]:
+        v = 100 * df[g].to_numpy(float)[valid]
+        v = v[np.isfinite(v)]
+        q = np.percentile(v, [0, 10, 50, 90, 100]) if len(v) else [np.nan] * 5
+        lines.append(f"| `{g}` | {len(v)} | " + " | ".join(f"{x:.1f} %" for x in q) + " |")
+    lines += ["", "**The bound against the heuristic, design by design.** No controller that follows the trace "
+              "can beat the bound, so a heuristic run above it is a bug in one of them or the bound's own "
+              "discretisation error (the convergence table above):", "",
+              f"| cycle | designs | heuristic drove >= {100 * op.GAP_MIN_DISTANCE:g} % of the trace | of those, "
+              "mpg_dp < mpg_raw | of those, fuel_kg_dp > fuel_kg_corrected | smallest gap among them | heuristic "
+              "fell behind | of those, mpg_dp < mpg_raw | bound falls behind (dp_lag_s > 0) | truck limited at "
+              "any charge (dp_hardware_limited_s > 0) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in CYCLES:
+        both = valid & np.isfinite(df[f"{c}.mpg_dp"].to_numpy(float))
+        ratio = df[f"{c}.mpg_dp"].to_numpy(float) / df[f"{c}.mpg_raw"].to_numpy(float) - 1.0
+        full = both & (df[f"{c}.distance_m"].to_numpy(float) >= op.GAP_MIN_DISTANCE * trace_km[c] * 1000.0)
+        more = full & (df[f"{c}.fuel_kg_dp"] > df[f"{c}.fuel_kg_corrected"]).to_numpy()
+        smallest = f"{100 * np.min(ratio[full]):.1f} %" if full.any() else "-"
+        behind = both & ~full
+        lag = both & (df[f"{c}.dp_lag_s"].to_numpy(float) > 0.0)
+        hw = both & (df[f"{c}.dp_hardware_limited_s"].to_numpy(float) > 0.0)
+        lines.append(f"| {c} | {int(both.sum())} | {int(full.sum())} | {int((full & (ratio < 0)).sum())} | "
+                     f"{int(more.sum())} | {smallest} | {int(behind.sum())} | {int((behind & (ratio < 0)).sum())} | "
+                     f"{int(lag.sum())} | {int(hw.sum())} |")
+    short = {c: 100 * (1 - df[f"{c}.distance_m"].to_numpy(float)[valid] / (trace_km[c] * 1000.0)) for c in CYCLES}
+    lines += ["", "`mpg_dp / mpg_raw - 1` by how far the heuristic fell short of the trace's distance (valid designs):",
+              "", "| cycle | distance short | designs | smallest | median |", "|---|---|---|---|---|"]
+    for c in CYCLES:
+        ratio = (df[f"{c}.mpg_dp"].to_numpy(float) / df[f"{c}.mpg_raw"].to_numpy(float) - 1.0)[valid]
+        for lo, hi in ((0.0, 0.5), (0.5, 2.0), (2.0, 5.0), (5.0, 100.0)):
+            band = (short[c] >= lo) & (short[c] < hi) & np.isfinite(ratio)
+            cells = (f"{100 * np.min(ratio[band]):.1f} % | {100 * np.median(ratio[band]):.1f} %" if band.any()
+                     else "- | -")
+            lines.append(f"| {c} | {lo:g}-{hi:g} % | {int(band.sum())} | {cells} |")
+    lines += ["", "Where the heuristic fell behind, the two answer different tasks: a design whose wheel machines "
+              "run out of torque at the thermostat's pressure falls behind at full pedal, which EPA excuses (40 CFR "
+              "86.115-78(b)(1)), so it drives less distance and does less work (here its distance falls short of "
+              f"the trace by up to {np.max(short['udds']):.1f} % on UDDS and {np.max(short['hwfet']):.1f} % on "
+              "HWFET, all of them FWD designs with small, low-geared wheel machines), while the bound keeps the "
+              "pressure that follows the trace and pays for it, in fuel and in MPG. Those designs have no gap; "
+              "that the heuristic's own numbers rest on a long excused shortfall is worth knowing of them. "
+              "Where the bound falls "
+              "behind, no command sequence keeps up (the first launch right after the start, from a start charge "
+              "too low for it, a few stages); where the truck is limited at any charge, the bound follows as "
+              "closely as the hardware can (docs/model.md section 27).", "",
+              "Which inputs drive the gap (Spearman rank correlation with the combined gap over the valid designs; "
+              "categorical inputs by their median gap):", "",
+              "| input | rank correlation / medians |", "|---|---|"]
+    gap = df["combined.control_gap"].to_numpy(float)
+    for v in varied:
+        col = df[v]
+        if pd.api.types.is_numeric_dtype(col) and col.nunique() > 4:
+            lines.append(f"| `{v}` | {_spearman(col.to_numpy(float)[valid], gap[valid]):+.2f} |")
+        else:
+            med = {k: np.nanmedian(gap[valid & (col == k).to_numpy()]) for k in sorted(col.unique())}
+            lines.append(f"| `{v}` | " + ", ".join(f"{k}: {100 * m:.1f} %" for k, m in med.items()) + " |")
+    lines += ["", "![control gap](optimal_gap.png)", "",
+              "## Run time", "",
+              "The bound of every design above on each cycle, one batched call each (jitted, vmapped, sharded over "
+              "the host's devices), on this machine (2 cores, no GPU):", "",
+              "| cycle | designs | wall (s) | of which XLA compile (s) | per design (ms) |", "|---|---|---|---|---|"]
+    for c in CYCLES:
+        t = timing[c]
+        lines.append(f"| {c} | {n_designs} | {t['wall_s']:.0f} | {t['compile_s']:.0f} | "
+                     f"{1000 * t['wall_s'] / n_designs:.0f} |")
+    lines += ["", f"UDDS again with the program compiled: {timing['udds']['warm_s']:.0f} s "
+              f"({1000 * timing['udds']['warm_s'] / n_designs:.0f} ms per design). #18 asks for 1024 designs on "
+              "UDDS within 5 minutes here. No GPU was lent to this session, so there is no GPU figure. Memory per "
+              "design: the cost-to-go kept at every segment's end plus one segment, (K/S + S) E N floats (UDDS "
+              "with the defaults: about 120 kB), and the wheel-side tables, K x wheel_points x 2.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from ..fileio import run_cli
+    use_host_devices()
+    return run_cli("hydrojax.reports.optimal", _main, argv)
+
+
+def _main(argv) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.optimal", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="sweeps/paper.toml", help="sweep config whose designs are bounded")
+    ap.add_argument("--designs", type=int, default=1024, help="its first N designs (default 1024)")
+    ap.add_argument("--out", default="reports", help="output folder (default reports)")
+    ap.add_argument("--render-only", action="store_true",
+                    help="re-write optimal.md and the plot from the optimal.json and optimal_designs.csv there")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    os.makedirs(args.out, exist_ok=True)
+    data_json, data_csv = os.path.join(args.out, "optimal.json"), os.path.join(args.out, "optimal_designs.csv")
+    if args.render_only:
+        import pandas as pd
+        with open(data_json) as f:
+            data = json.load(f)
+        df = _with_gaps(pd.read_csv(data_csv))
+    else:
+        print(f"the control gap of {args.designs} sweep designs (the bound on each cycle, UDDS timed) ...",
+              flush=True)
+        cfg, var, _designs, heur, dp, timing = sweep_study(args.config, args.designs)
+        df = _gap_table(var, heur, dp)
+        write_atomic(data_csv, df.to_csv(index=False))                 # the costly part kept before rendering
+        print("the paper design ...", flush=True)
+        paper = paper_rows()
+        print("convergence ...", flush=True)
+        conv = convergence_rows()
+        data = dict(paper=paper, convergence=conv, timing=timing, varied=cfg.varied,
+                    wall_s=time.perf_counter() - t0)
+        write_atomic(data_json, json.dumps(data, indent=2) + "\n")
+    _plot_gap(df, data["varied"], os.path.join(args.out, "optimal_gap.png"))
+    md = report(data["paper"], data["convergence"], df, data["varied"], data["timing"], len(df), data["wall_s"])
+    write_atomic(os.path.join(args.out, "optimal.md"), md)
+    print(f"written {args.out}/optimal.md ({time.perf_counter() - t0:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
