@@ -234,14 +234,19 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
             lines.append(f"| {label} | {_f(u[key], nd)} | {_f(h[key], nd)} |")
     lines += ["",
               f"On UDDS the bound burns {100 * (1 - u['fuel_kg_dp'] / u['fuel_kg_corrected']):.1f} % less fuel "
-              f"than the thermostat with {u['engine_starts_dp']:.0f} engine starts against "
+              f"than the thermostat, with {u['engine_starts_dp']:.0f} engine starts against "
               f"{u['engine_starts']:.0f}: the thermostat's dead band cycles the engine at each SOC swing, and each "
-              "start costs its fuel and its spin-up; the bound runs the engine in fewer, longer bursts at the "
-              f"levels of least fuel per stored joule. On HWFET the gap is {100 * h['control_gap']:.1f} %: the "
-              "engine runs most of the cycle under either controller, and what the bound saves is the choice of "
-              "level. The bound over the conventional truck: "
-              f"{100 * (u['mpg_dp'] / u['conventional_mpg'] - 1):.0f} % on UDDS, "
-              f"{100 * (h['mpg_dp'] / h['conventional_mpg'] - 1):.0f} % on HWFET.", "",
+              "start costs its fuel and its spin-up (how much of the gap the starts make, against the choice of "
+              f"when and how hard to run, was not separated). On HWFET the gap is {100 * h['control_gap']:.1f} %: "
+              "the bound "
+              f"starts the engine {h['engine_starts_dp']:.0f} time(s) and keeps it on {h['engine_on_s_dp']:.0f} s, "
+              f"against the thermostat's {h['engine_starts']:.0f} starts. The bound against the conventional truck: "
+              f"{100 * (u['mpg_dp'] / u['conventional_mpg'] - 1):+.0f} % on UDDS, "
+              f"{100 * (h['mpg_dp'] / h['conventional_mpg'] - 1):+.0f} % on HWFET"
+              + (": no engine controller makes this hybrid beat the conventional truck on the highway, so what it "
+                 "loses there is lost in its hardware (the losses `reports/paper/table1.md` audits), not in its "
+                 "control (the bound is of the quasi-static model, the conventional truck's run of the dynamic one)."
+                 if h["mpg_dp"] < h["conventional_mpg"] else "."), "",
               "The forward pass's fuel (a real command sequence through the DP's transition) against the backward "
               f"pass's promise: {100 * (u['fuel_kg_dp'] / u['dp_backward_kg'] - 1):+.2f} % on UDDS, "
               f"{100 * (h['fuel_kg_dp'] / h['dp_backward_kg'] - 1):+.2f} % on HWFET. The end holds at least the "
@@ -249,12 +254,13 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
               "hydraulic-first blend sends into the accumulator, leaves more than the engine-off path can spend "
               "(HWFET: that surplus is not credited, so the bound there is conservative by its value).", "",
               "The replay runs the DP's engine commands, stage by stage, in the quasi-static model itself (its gas "
-              "relaxation to the wall, the engine's speed dynamics and the latch), open loop: it follows the trace "
-              "and, corrected as the heuristic is, lands within "
-              f"{100 * abs(u['mpg_dp_replay'] / u['mpg_dp'] - 1):.1f} % (UDDS) and "
-              f"{100 * abs(h['mpg_dp_replay'] / h['mpg_dp'] - 1):.1f} % (HWFET) of the bound; its end SOC drifts "
-              "(open loop, what the DP's reduced state leaves out, docs/model.md section 27), which the correction "
-              "prices.", "",
+              "relaxation to the wall, the engine's speed dynamics and the latch), open loop. Corrected as the "
+              f"heuristic is, it lands {100 * (u['mpg_dp_replay'] / u['mpg_dp'] - 1):+.1f} % (UDDS) and "
+              f"{100 * (h['mpg_dp_replay'] / h['mpg_dp'] - 1):+.1f} % (HWFET) from the bound. Its end SOC drifts "
+              "from the DP's (what the DP's reduced state leaves out, measured term by term in docs/model.md "
+              "section 27), and with the accumulator lower than the DP assumed it falls behind the trace at some "
+              f"launches by up to {u['lag_dp_replay_mps']:.2f} m/s (UDDS) and {h['lag_dp_replay_mps']:.2f} m/s "
+              "(HWFET): an open-loop replay is a check of the transition, not a controller.", "",
               "## Grid and step convergence (the paper design)", "",
               "One setting changed at a time; MPG of the bound, its change against the defaults, and the forward "
               "pass against the backward one.", "",
@@ -292,8 +298,9 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
               "discretisation error (the convergence table above):", "",
               f"| cycle | designs | heuristic drove >= {100 * op.GAP_MIN_DISTANCE:g} % of the trace | of those, "
               "mpg_dp < mpg_raw | of those, fuel_kg_dp > fuel_kg_corrected | smallest gap among them | heuristic "
-              "fell behind | of those, mpg_dp < mpg_raw | bound falls behind (dp_lag_s > 0) | truck limited at "
-              "any charge (dp_hardware_limited_s > 0) |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "fell behind | of those, mpg_dp < mpg_raw | bound falls behind (dp_lag_s > 0): designs, FWD, median "
+              "s, max s |", "|---|---|---|---|---|---|---|---|---|"]
+    notes = []
     for c in CYCLES:
         both = valid & np.isfinite(df[f"{c}.mpg_dp"].to_numpy(float))
         ratio = df[f"{c}.mpg_dp"].to_numpy(float) / df[f"{c}.mpg_raw"].to_numpy(float) - 1.0
@@ -301,12 +308,26 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
         more = full & (df[f"{c}.fuel_kg_dp"] > df[f"{c}.fuel_kg_corrected"]).to_numpy()
         smallest = f"{100 * np.min(ratio[full]):.1f} %" if full.any() else "-"
         behind = both & ~full
-        lag = both & (df[f"{c}.dp_lag_s"].to_numpy(float) > 0.0)
-        hw = both & (df[f"{c}.dp_hardware_limited_s"].to_numpy(float) > 0.0)
+        lag_s = df[f"{c}.dp_lag_s"].to_numpy(float)
+        lag = both & (lag_s > 0.0)
+        fwd = int((lag & (df["layout"].astype(str) == "FWD").to_numpy()).sum())
+        lag_txt = (f"{int(lag.sum())}, {fwd}, {np.median(lag_s[lag]):.0f}, {np.max(lag_s[lag]):.0f}" if lag.any()
+                   else "0")
         lines.append(f"| {c} | {int(both.sum())} | {int(full.sum())} | {int((full & (ratio < 0)).sum())} | "
                      f"{int(more.sum())} | {smallest} | {int(behind.sum())} | {int((behind & (ratio < 0)).sum())} | "
-                     f"{int(lag.sum())} | {int(hw.sum())} |")
+                     f"{lag_txt} |")
+        below = full & (ratio < 0)
+        if below.any():
+            notes.append(f"{c.upper()}: {int(below.sum())} design(s) with mpg_dp below mpg_raw, by at most "
+                         f"{-100 * np.min(ratio[below]):.2f} %, inside the bound's own grid and step error (its "
+                         f"soc_points and substeps rows above move it by up to half a per cent).")
+    lines += [""] + notes if notes else []
     short = {c: 100 * (1 - df[f"{c}.distance_m"].to_numpy(float)[valid] / (trace_km[c] * 1000.0)) for c in CYCLES}
+    behind_fwd = {}
+    for c in CYCLES:
+        b = (valid & np.isfinite(df[f"{c}.mpg_dp"].to_numpy(float))
+             & (df[f"{c}.distance_m"].to_numpy(float) < op.GAP_MIN_DISTANCE * trace_km[c] * 1000.0))
+        behind_fwd[c] = (int((b & (df["layout"].astype(str) == "FWD").to_numpy()).sum()), int(b.sum()))
     lines += ["", "`mpg_dp / mpg_raw - 1` by how far the heuristic fell short of the trace's distance (valid designs):",
               "", "| cycle | distance short | designs | smallest | median |", "|---|---|---|---|---|"]
     for c in CYCLES:
@@ -320,13 +341,16 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
               "run out of torque at the thermostat's pressure falls behind at full pedal, which EPA excuses (40 CFR "
               "86.115-78(b)(1)), so it drives less distance and does less work (here its distance falls short of "
               f"the trace by up to {np.max(short['udds']):.1f} % on UDDS and {np.max(short['hwfet']):.1f} % on "
-              "HWFET, all of them FWD designs with small, low-geared wheel machines), while the bound keeps the "
+              f"HWFET; {behind_fwd['udds'][0]} of the {behind_fwd['udds'][1]} UDDS designs below "
+              f"{100 * op.GAP_MIN_DISTANCE:g} % and {behind_fwd['hwfet'][0]} of the {behind_fwd['hwfet'][1]} HWFET "
+              "ones are FWD, two wheel machines), while the bound keeps the "
               "pressure that follows the trace and pays for it, in fuel and in MPG. Those designs have no gap; "
               "that the heuristic's own numbers rest on a long excused shortfall is worth knowing of them. "
-              "Where the bound falls "
-              "behind, no command sequence keeps up (the first launch right after the start, from a start charge "
-              "too low for it, a few stages); where the truck is limited at any charge, the bound follows as "
-              "closely as the hardware can (docs/model.md section 27).", "",
+              "Where the bound itself falls behind, no command sequence keeps up: on HWFET a few stages, at the first "
+              "launch from a start charge too low for it (looked at on one design); on UDDS the FWD designs above, "
+              "for up to a minute and a half, where, we believe, the pump cannot recharge between launches what "
+              "the two machines need (not measured). Its fuel there is counted at the trace's distance "
+              "(docs/model.md section 27).", "",
               "Which inputs drive the gap (Spearman rank correlation with the combined gap over the valid designs; "
               "categorical inputs by their median gap):", "",
               "| input | rank correlation / medians |", "|---|---|"]
@@ -349,7 +373,12 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
                      f"{1000 * t['wall_s'] / n_designs:.0f} |")
     lines += ["", f"UDDS again with the program compiled: {timing['udds']['warm_s']:.0f} s "
               f"({1000 * timing['udds']['warm_s'] / n_designs:.0f} ms per design). #18 asks for 1024 designs on "
-              "UDDS within 5 minutes here. No GPU was lent to this session, so there is no GPU figure. Memory per "
+              "UDDS within 5 minutes here: "
+              + ("met." if timing["udds"]["wall_s"] <= 300.0 else
+                 f"missed, by {timing['udds']['wall_s'] - 300.0:.0f} s (where the time goes: the wheel side, "
+                 "wheel_points quasi-static steps per substep, and the DP, (starts, controls, grid) transitions per "
+                 "stage; not profiled further this session).")
+              + " No GPU was lent to this session, so there is no GPU figure. Memory per "
               "design: the cost-to-go kept at every segment's end plus one segment, (K/S + S) E N floats (UDDS "
               "with the defaults: about 120 kB), and the wheel-side tables, K x wheel_points x 2.", ""]
     return "\n".join(lines)

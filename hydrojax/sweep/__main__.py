@@ -56,7 +56,7 @@ SCREEN_FRONT = 16            # the front size a screen's estimate assumes (the p
 HOST_S_PER_DESIGN = 0.006
 # The DP bound (scenarios.optimal): wall seconds per design and second of cycle, 1024 designs on UDDS in one call
 # with the program compiled (reports/optimal.md, 2-core CPU)
-DP_S_PER_CYCLE_S = 2.6e-4
+DP_S_PER_CYCLE_S = 1.8e-4
 
 
 def _estimate(cfg, n):

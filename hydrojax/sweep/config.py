@@ -39,7 +39,7 @@ Schema (README "Sweep configs" has an example)::
     optimal = true                     # the DP fuel bound of every design on every cycle (hydrojax.optimal: metrics
                                        # <cycle>.mpg_dp, .mpg_label_dp, .engine_starts_dp, .control_gap, ...,
                                        # combined.mpg_label_dp; the report's second front); default false (about
-                                       # 0.2 s per design and UDDS on 2 cores)
+                                       # 0.24-0.28 s per design and UDDS on 2 cores)
     [[objectives]]                     # metric names <scenario>.<metric>; combined.* = 55/45 harmonic of udds, hwfet
     metric = "combined.mpg_label"
     sense = "max"
