@@ -37,7 +37,9 @@ import os
 import platform
 import re
 import resource
+import subprocess
 import sys
+import tempfile
 import time
 
 import jax
@@ -53,6 +55,10 @@ from . import bench_fastsim
 from .numerics import cast_floats
 from .scenarios import drive_cycle
 from .devices import use_host_devices
+from .cycles import load_cycle
+from .sweep.config import load_config
+from .sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
+from .sweep.runner import n_chunks, spec_text, task_rows
 
 sim = importlib.import_module("hydrojax.simulate")   # the module: the package attribute `simulate` is the function
 
@@ -462,8 +468,6 @@ dtype = "float32"
 def _sweep_config(folder, cycle, duration, dt, designs, chunk):
     """A sweep config of ``designs`` paper trucks (accumulator volume varied) on the cycle (or its first
     ``duration`` s)."""
-    from .cycles import load_cycle
-    from .sweep.config import load_config
     if duration is not None:
         name, t, v = load_cycle(cycle)
         keep = t <= duration + 1e-9
@@ -497,11 +501,7 @@ def run_executors(cycle="udds", duration=None, dt=sim.DEFAULT_DT, designs=256, c
     """Time one sweep's chunks here and on a LocalCluster of ``workers`` one-thread workers (see the module
     docstring), ``repeats`` times each, alternately, the best kept (other work on a shared machine only slows a run
     down). Returns two records (bench = "executors")."""
-    import tempfile
-
-    from .sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
-    from .sweep.runner import n_chunks, spec_text, task_rows
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster      # optional: the dask extra
     with tempfile.TemporaryDirectory(prefix="hydrojax-bench-") as tmp:
         cfg, scen = _sweep_config(tmp, cycle, duration, dt, designs, chunk)
         spec, tasks = spec_text(cfg), list(range(n_chunks(cfg, cfg.samples)))
@@ -633,7 +633,6 @@ def _fastsim_child(cycle: str, runs: int) -> dict:
     a FASTSim run measured 1.39 s against 27 ms alone (XLA's worker threads sharing the cores; not isolated
     further), so FASTSim gets a process of its own, loaded from its file (the hydrojax package, and so JAX, is not
     imported there)."""
-    import subprocess
     code = ("import importlib.util, json, sys; spec = importlib.util.spec_from_file_location('bench_fastsim', "
             "sys.argv[1]); m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); "
             "print(json.dumps(m.run(sys.argv[2], int(sys.argv[3]))))")
@@ -723,7 +722,7 @@ def _main(argv) -> int:
         return _fail(str(e))
     if args.dask or args.only:
         try:
-            import distributed  # noqa: F401
+            import distributed  # noqa: F401  # optional: the dask extra, only checked for
         except ImportError:
             return _fail("--dask and --only dask need Dask.distributed: pip install -e \".[dask]\"")
     exec_args = dict(cycle=args.cycle, duration=args.duration, dt=args.dt, designs=args.sweep_designs,

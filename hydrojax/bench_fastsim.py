@@ -19,6 +19,7 @@ imported lazily, and this module imports neither hydrojax nor jax.
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import time
@@ -34,7 +35,7 @@ _MISSING = "FASTSim is not installed: pip install -e '.[bench]' (adds fastsim)"
 def available() -> bool:
     """True if fastsim can be imported."""
     try:
-        import fastsim  # noqa: F401
+        import fastsim  # noqa: F401  # optional: the bench extra
     except ImportError:
         return False
     return True
@@ -42,7 +43,7 @@ def available() -> bool:
 
 def _import():
     try:
-        import fastsim
+        import fastsim  # optional: the bench extra
     except ImportError as e:
         raise ImportError(_MISSING) from e
     return fastsim
@@ -132,8 +133,6 @@ def run(cycle: str = "udds", runs: int = 200, *, save_history: bool = True) -> d
     # FASTSim's own unadjusted UDDS label figure, as a cross-check (not timed).
     if cyc_name.lower() == "udds.csv" and hasattr(fs, "get_label_fe"):
         try:
-            import json
-
             label = json.loads(fs.get_label_fe(fs.Vehicle.from_resource(VEHICLE)).to_json())
             row["mpg_label_udds"] = label.get("lab_udds_mpgge")
         except Exception:  # cross-check only; never fail the timing for it

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import vehicle as V
 from .devices import use_host_devices
+from .fileio import write_atomic
 from .numerics import cast_floats
 
 
@@ -85,7 +86,6 @@ def main(argv=None) -> int:
     text = table(rows, info)
     print(text)
     if args.out:
-        from .fileio import write_atomic
         write_atomic(args.out, text)
         print(f"written to {args.out}")
     return 0

@@ -30,6 +30,7 @@ from .control.allocation import AllocationParams
 from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
+from .cycles import SHIPPED_CYCLES, load_cycle
 from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
@@ -253,7 +254,7 @@ DERIVED = {
 def parameters():
     """The table of every sweepable leaf of a design (a pandas DataFrame): path, unit, default (the paper design's
     value, derived ones resolved), min, max, description, derived_from."""
-    import pandas as pd
+    import pandas as pd  # heavy: pandas only for this table (import hydrojax stays without it)
     raw = param_rows(Design())
     resolved = resolve(Design())
     rows = []
@@ -314,7 +315,6 @@ def check_rules(designs, top_speed_mps: float | None = None) -> list[list[str]]:
     if isinstance(designs, Design):
         designs = unstack_designs(designs) if batch_size(designs) > 1 or np.ndim(designs.vehicle.chassis.mass) else [designs]
     if top_speed_mps is None:
-        from .cycles import SHIPPED_CYCLES, load_cycle
         top_speed_mps = max(float(load_cycle(n)[2].max()) for n in set(SHIPPED_CYCLES) - {"fuds"})
     return [_check_one(resolve(d), top_speed_mps) for d in designs]
 

@@ -10,6 +10,11 @@ from __future__ import annotations
 import os
 import warnings
 
+try:
+    from jax._src import xla_bridge as _xla_bridge    # private, hence guarded: a moved module only loses the warning
+except ImportError:
+    _xla_bridge = None
+
 __all__ = ["use_host_devices", "DEVICE_FLAG", "MAX_DEFAULT_DEVICES"]
 
 DEVICE_FLAG = "xla_force_host_platform_device_count"
@@ -17,11 +22,7 @@ MAX_DEFAULT_DEVICES = 8          # beyond ~8 shards a CPU batch gains little and
 
 
 def _backends_started() -> bool:
-    try:
-        from jax._src import xla_bridge      # private, hence guarded: a moved attribute only loses the warning
-        return bool(xla_bridge._backends)
-    except (ImportError, AttributeError):
-        return False
+    return bool(getattr(_xla_bridge, "_backends", False))     # a moved attribute too only loses the warning
 
 
 def use_host_devices(n: int | None = None) -> int:

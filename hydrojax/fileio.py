@@ -56,9 +56,9 @@ def write_atomic(path: str, data: str | bytes) -> None:
 
 def pyplot():
     """``matplotlib.pyplot`` on the file-only Agg backend (reports never open a window)."""
-    import matplotlib
+    import matplotlib  # heavy: matplotlib only when a figure is drawn
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy: after matplotlib.use, as pyplot requires
     return plt
 
 

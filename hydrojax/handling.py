@@ -13,9 +13,11 @@ import numpy as np
 import pandas as pd
 
 from . import fmvss126 as fm
+from . import vehicle as veh
+from .components import chassis as ch
 from .design import Design, stack_designs, unstack_designs
 from .scenarios import sine_with_dwell, slowly_increasing_steer
-from .simulate import simulate
+from .simulate import at_test_load, simulate
 from .vehicle import DEFAULT_DT
 
 __all__ = ["identify", "with_reference", "amplitude_table", "fmvss_series", "max_pass_amplitude", "summarize",
@@ -43,9 +45,6 @@ def identify(designs, speed_kmh: float = 80.0, dt: float = DEFAULT_DT, rate_deg_
     quasi-static first lift of the chassis' load transfer
     (:func:`hydrojax.components.chassis.lift_lateral_acceleration`).
     """
-    from . import vehicle as veh
-    from .components import chassis as ch
-    from .simulate import at_test_load
     ds = [d.replace(**{"vsc.controller": 0.0}) for d in _as_list(designs)]
     sc = slowly_increasing_steer(speed_kmh=speed_kmh, rate_deg_s=rate_deg_s, max_deg=max_deg)
     _, h = simulate(sc, ds, dt=dt, log_every=0.05)

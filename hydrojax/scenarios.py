@@ -11,10 +11,11 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from . import fmvss126 as fm
 from .cycles import load_cycle
 from .params import pytree_dataclass, state, static
 from .models.base import FULL, STRAIGHT, Groups
-from .units import MPH
+from .units import DEG, KMH, MPH
 
 __all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "LABELS"]
 
@@ -103,8 +104,6 @@ def sine_with_dwell(amplitude_deg=40.0, direction=1.0, speed_kmh=80.0, soc0=0.6,
     ``direction`` (+1 left first, -1 right first), ``reference_deg`` (A, for the 5A rule) and the entry speed
     (``v0``) may be one value per design (``Scenario.replace`` with arrays; road friction is the design's
     ``vehicle.tire.mu_road``)."""
-    from . import fmvss126 as fm
-    from .units import DEG, KMH
     _check_driver(driver)
     duration = lead_s + fm.T_COS + after_cos_s
     t = np.arange(0.0, duration + 2 * steer_dt, steer_dt)
@@ -123,7 +122,6 @@ def slowly_increasing_steer(speed_kmh=80.0, rate_deg_s=13.5, max_deg=120.0, dire
     """NHTSA slowly increasing steer (SPEC §5): at ``speed_kmh``, the handwheel ramps at ``rate_deg_s`` from
     ``lead_s`` until ``max_deg`` (past 0.5 g for the paper truck), the driver holding the speed. Run it with the
     VSC off (:func:`hydrojax.handling.identify` does) to find A and K_us."""
-    from .units import DEG, KMH
     if not (rate_deg_s > 0.0 and max_deg > 0.0):
         raise ValueError(f"slowly_increasing_steer rate_deg_s = {rate_deg_s}, max_deg = {max_deg}: must be > 0")
     duration = lead_s + max_deg / rate_deg_s

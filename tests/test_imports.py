@@ -110,6 +110,46 @@ def test_the_checks_fail_on_a_deliberate_cycle_and_an_upward_import(tmp_path):
     assert upward_imports(graph) == ["hydrojax.units (floor 0) imports hydrojax.components.engine (floor 1) at line 1"]
 
 
+# The only imports left inside functions: heavy or optional dependencies, loaded where they are needed (each has a
+# comment saying why). Everything else (the standard library, numpy, jax, hydrojax itself) goes at the top of its file.
+LAZY_ALLOWED = {"pandas", "matplotlib", "scipy", "plotly", "SALib", "CoolProp", "distributed", "fastsim"}
+
+
+def nested_imports(package: pathlib.Path = PACKAGE, allowed=LAZY_ALLOWED) -> list[str]:
+    """``file:line: statement`` of every import inside a function or method whose top-level module is not in
+    ``allowed`` (a relative import counts as hydrojax)."""
+    found = []
+
+    def visit(node, path, in_function):
+        for child in ast.iter_child_nodes(node):
+            if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+                tops = ({"hydrojax"} if isinstance(child, ast.ImportFrom) and child.level
+                        else {child.module.split(".")[0]} if isinstance(child, ast.ImportFrom)
+                        else {a.name.split(".")[0] for a in child.names})
+                if tops - allowed:
+                    found.append(f"{path.relative_to(package.parent)}:{child.lineno}: {ast.unparse(child)}")
+            visit(child, path, in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+
+    for path in sorted(package.rglob("*.py")):
+        visit(ast.parse(path.read_text(encoding="utf-8")), path, False)
+    return found
+
+
+def test_imports_inside_functions_are_only_the_heavy_optional_ones():
+    assert nested_imports() == []
+
+
+def test_the_nested_import_check_fails_on_a_light_import_inside_a_function(tmp_path):
+    pkg = tmp_path / "hydrojax"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("import os\n")                                    # top level: fine
+    (pkg / "units.py").write_text("def f():\n    import pandas as pd\n    import json\n")
+    (pkg / "design.py").write_text("class D:\n    def g(self):\n        from . import units\n"
+                                   "        from scipy.stats import qmc\n")
+    assert nested_imports(pkg) == [f"{pathlib.Path('hydrojax', 'design.py')}:3: from . import units",
+                                   f"{pathlib.Path('hydrojax', 'units.py')}:3: import json"]
+
+
 def test_the_readme_documents_the_same_layers():
     readme = (PACKAGE.parent / "README.md").read_text(encoding="utf-8")
     layout = readme[readme.index("## Layout"):]

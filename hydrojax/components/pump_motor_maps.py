@@ -136,7 +136,7 @@ def parse_map_csv(text: str, source: str = "<map>") -> LossTable:
 
 def _even(axes, q_loss, t_loss, displacement, source) -> LossTable:
     """The table on evenly spaced axes: as given where they are, else resampled linearly at the smallest step."""
-    from scipy.interpolate import RegularGridInterpolator
+    from scipy.interpolate import RegularGridInterpolator  # heavy: scipy only to resample an uneven map
     names = ("x", "speed", "dp")
     new = []
     for name, a in zip(names, axes):

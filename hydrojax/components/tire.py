@@ -48,6 +48,7 @@ except the few divisions by fz_nominal.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import jax.numpy as jnp
@@ -123,7 +124,6 @@ def tire_params_from_json(path=None, **overrides) -> TireParams:
     if path is None:
         data = load_json(TIRE_FILE)
     else:
-        import json
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
     coef = data["coefficients"]

@@ -24,7 +24,7 @@ CYCLE = dict(oil_swing=0.030, t_charge=10.0, t_hold=10.0, t_discharge=10.0, dt=0
 
 def bb_error_table(T_grid=T_GRID, p_grid_mpa=P_GRID_MPA) -> np.ndarray:
     """BB pressure error in % at CoolProp's density for (T, p): rows T, columns p."""
-    from CoolProp.CoolProp import PropsSI
+    from CoolProp.CoolProp import PropsSI  # optional: CoolProp (the test extra) only for this table
     err = np.zeros((len(T_grid), len(p_grid_mpa)))
     with jax.enable_x64(True):
         for i, T in enumerate(T_grid):
@@ -73,7 +73,7 @@ def stored_energy(params: ga.GasParams | None = None, n: int = 4000) -> dict:
 
     Isothermal: tau = 1e-6 s, charged to oil_max; adiabatic: no foam, tau = 1e9 s, interpolated at p = p_max.
     ``isothermal_reference`` is the BB integral of p dV at T_wall by scipy quadrature (independent of the step)."""
-    from scipy.integrate import quad
+    from scipy.integrate import quad  # heavy: scipy only for the reference integral
     params = params or ga.GasParams()
     with jax.enable_x64(True):
         consts = ga.prepare(params)

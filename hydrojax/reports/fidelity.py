@@ -14,9 +14,19 @@ import os
 import time
 
 import numpy as np
+import pandas as pd                 # loaded anyway by hydrojax.sweep.runner
 
+from ..design import check_rules, paper_design
 from ..devices import use_host_devices
-from ..fileio import pyplot, save_figure, write_atomic
+from ..fileio import pyplot, run_cli, save_figure, write_atomic
+from ..metrics import combined
+from ..models import QUASI_STATIC
+from ..models.quasi_static import DT
+from ..scenarios import acceleration, drive_cycle
+from ..simulate import simulate
+from ..sweep.config import load_config, variations
+from ..sweep.pareto import non_dominated, screen_selection
+from ..sweep.runner import build_design
 
 STEPS = (0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
 AUDIT_TERMS = ("crank_work", "engine_loss", "pump_loss", "pump_out", "pm_loss", "regen", "gear_loss", "tyre_slip",
@@ -28,18 +38,16 @@ SWEEP_STEPS = (0.25, 0.5)      # cycle steps compared over the sweep designs (wi
 def _runs(designs, cycle_dt, accel_dt, model=None, dynamic_dt=0.01):
     """Per scenario (udds, hwfet, accel) the metrics of ``designs``; ``model`` None: the dynamic model at
     ``dynamic_dt``."""
-    import hydrojax as hj
     out = {}
-    for name, sc, dt in (("udds", hj.drive_cycle("udds"), cycle_dt), ("hwfet", hj.drive_cycle("hwfet"), cycle_dt),
-                         ("accel", hj.acceleration(), accel_dt)):
+    for name, sc, dt in (("udds", drive_cycle("udds"), cycle_dt), ("hwfet", drive_cycle("hwfet"), cycle_dt),
+                         ("accel", acceleration(), accel_dt)):
         kw = dict(dt=dynamic_dt) if model is None else dict(dt=dt, model=model)
-        out[name], _ = hj.simulate(sc, designs, **kw)
+        out[name], _ = simulate(sc, designs, **kw)
     out["combined"] = {"mpg_label": _combined(out["udds"]["mpg_label"], out["hwfet"]["mpg_label"])}
     return out
 
 
 def _combined(u, h):
-    from ..metrics import combined
     return np.asarray(combined(np.asarray(u), np.asarray(h)), float)
 
 
@@ -50,7 +58,6 @@ def _pct(a, b):
 def step_study(design):
     """Rows per step: the paper truck's label MPG (UDDS, HWFET, combined), 0-60 and audit residuals, with the error
     against the 10 ms dynamic model."""
-    from ..models import QUASI_STATIC
     ref = _runs([design], None, None)
     rows = []
     for dt in STEPS:
@@ -70,9 +77,6 @@ def step_study(design):
 
 def sweep_designs(config, n):
     """(config, variations, designs): the first ``n`` designs of a sweep config that pass its rules."""
-    from ..design import check_rules
-    from ..sweep.config import load_config, variations
-    from ..sweep.runner import build_design
     cfg = load_config(config)
     var = variations(cfg, 0, n)
     designs = [build_design(cfg, v) for v in var]
@@ -104,7 +108,6 @@ def fronts(cfg, dyn, qs, near=(0, 8, 32)):
     """The config's Pareto front from each model's values, and how much of the dynamic front a screen recovers: the
     quasi-static front plus the ``k`` non-front designs nearest to being on it (``pareto.dominance_gap``),
     re-run dynamic (here: their dynamic values), then that set's own dynamic front."""
-    from ..sweep.pareto import non_dominated, screen_selection
 
     def table(res):
         cols = []
@@ -138,7 +141,6 @@ def fronts(cfg, dyn, qs, near=(0, 8, 32)):
 
 def _write_designs(path, variations, dyn, qs):
     """Per design: its varied inputs, and each model's combined label MPG, 0-60, trace verdicts, engine starts."""
-    import pandas as pd
     df = pd.DataFrame(variations)
     for tag, res in (("dynamic", dyn), ("quasi_static", qs)):
         df[f"combined.mpg_label.{tag}"] = res["combined"]["mpg_label"]
@@ -203,7 +205,6 @@ def _md_table(header, rows):
 
 
 def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summaries, fr, n_designs, wall):
-    from ..models.quasi_static import DT
     L = ["# The quasi-static model against the dynamic one (`python -m hydrojax.reports.fidelity`)", "",
          f"Command: `python -m hydrojax.reports.fidelity --config {args.config} --designs {args.designs}` "
          f"({wall:.0f} s wall). Dynamic: the 10 ms model; quasi-static: `hydrojax.models.QUASI_STATIC` "
@@ -261,15 +262,11 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
 
 
 def main(argv=None) -> int:
-    from ..fileio import run_cli
     use_host_devices()
     return run_cli("hydrojax.reports.fidelity", _main, argv)
 
 
 def _main(argv) -> int:
-    from ..design import paper_design
-    from ..models import QUASI_STATIC
-    from ..models.quasi_static import DT
     ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.fidelity", description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="sweeps/paper.toml", help="sweep config whose designs are compared")
     ap.add_argument("--designs", type=int, default=256, help="its first N designs (default 256)")

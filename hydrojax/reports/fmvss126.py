@@ -11,12 +11,24 @@ from __future__ import annotations
 
 import os
 import time
+import tomllib
 
 import numpy as np
 import pandas as pd
 
 from .. import fmvss126 as fm
+from .. import handling
+from ..components import chassis as ch
+from ..components import gas_accumulator as gas
+from ..components.chassis import PRESETS
+from ..components.pump_motor import PumpMotorParams
+from ..control.vsc import CONTROLLERS, STRATEGIES, VSCParams
+from ..design import paper_design, resolve
 from ..fileio import pyplot, save_figure, write_atomic
+from ..handling import max_pass_amplitude
+from ..scenarios import sine_with_dwell
+from ..simulate import at_test_load, simulate
+from ..truck import FULL, prepare
 
 COLUMNS = ["chassis", "mass_kg", "k_us_deg_per_g", "controller", "strategy", "mu_road", "driver", "amplitude_deg",
            "direction", "yaw_ratio_1s", "yaw_ratio_175s", "lateral_disp_m", "yaw_stable", "pass",
@@ -31,12 +43,10 @@ VERDICT = "coast"
 
 def configurations():
     """(controller, strategy) pairs: none, the hydrostatic VSC with each strategy, brake ESC."""
-    from ..control.vsc import STRATEGIES
     return [("none", "none")] + [("vsc", s) for s in STRATEGIES] + [("brake_esc", "none")]
 
 
 def _design(base, controller, strategy, mu):
-    from ..control.vsc import CONTROLLERS, STRATEGIES
     st = STRATEGIES.index(strategy) if strategy in STRATEGIES else 0
     return base.replace(**{"vsc.controller": float(CONTROLLERS.index(controller)), "vsc.strategy": float(st),
                            "vehicle.tire.mu_road": float(mu)})
@@ -44,9 +54,7 @@ def _design(base, controller, strategy, mu):
 
 def identified():
     """Per chassis preset: the paper design on it, its maneuver mass and its SIS identification (VSC off, mu 0.9)."""
-    import hydrojax as hj
-    from .. import handling
-    bases = [hj.paper_design(chassis=c) for c in CHASSIS]
+    bases = [paper_design(chassis=c) for c in CHASSIS]
     ident = handling.identify(bases)
     out = {}
     for c, b, (_, row) in zip(CHASSIS, bases, ident.iterrows()):
@@ -60,7 +68,6 @@ def identified():
 def run_table(dt, presets=None):
     """Identify A and K_us per chassis (mu 0.9, VSC off) unless ``presets`` (:func:`identified`) are given, then
     every run of both. Returns (frame, info)."""
-    from .. import handling
     t0 = time.perf_counter()
     presets = identified() if presets is None else presets
     t_ident = time.perf_counter() - t0
@@ -94,11 +101,6 @@ def authority(design):
     through the gear, at the tyre radius, for one-side reduction from the held cruise torque, at the run's start
     pressure and at 40 MPa; and the ESC's outer-front brake force at the friction limit of that wheel's
     quasi-static load at 0.6 g."""
-    from ..components import chassis as ch
-    from ..components import gas_accumulator as gas
-    from ..scenarios import sine_with_dwell
-    from ..simulate import at_test_load
-    from ..truck import prepare, FULL
     d = at_test_load(design, sine_with_dwell())
     pp = prepare(d, FULL)
     hp = gas.initial_state(d.accumulator, pp.acc, 0.6)
@@ -132,8 +134,6 @@ def closing_runs(dt, presets):
     displacement, and both; and what each actuator's speed is worth: the displacement control of a slow
     closed-circuit pump datasheet (0.3 s from zero to full stroke), and brake ESC with and without its modulator's
     dynamics. Left-first runs, coast. Returns a frame."""
-    from .. import handling
-    from ..design import resolve
     out = []
     for chassis, p in presets.items():
         base = _design(p["design"], "vsc", "equal_opposite", 0.9)
@@ -164,10 +164,6 @@ def tuned_runs(dt, presets, path=TUNED_GAINS):
     """The default against the tuned gains of ``python -m hydrojax.tune sweeps/tune_vsc.toml`` (its ``[tuned]``
     table, one gain set per strategy; tuned on the paper chassis) on the whole series of each chassis, coast, mu
     0.9 and 0.5. None if that report is absent."""
-    import tomllib
-
-    from .. import handling
-    from ..control.vsc import STRATEGIES
     if not os.path.exists(path):
         return None
     with open(path, "rb") as fh:
@@ -191,7 +187,6 @@ def tuned_runs(dt, presets, path=TUNED_GAINS):
 
 def _upto(g):
     """The largest amplitude up to which every run of ``g`` passes, as text ('none')."""
-    from ..handling import max_pass_amplitude
     a = max_pass_amplitude(g)
     return "none" if np.isnan(a) else f"{a:.0f}"
 
@@ -210,7 +205,6 @@ def _sel(f, chassis=None, driver=VERDICT, mu=None, controller=None, strategy=Non
 
 def best_hydrostatic(f, chassis, mu, driver=VERDICT):
     """The hydrostatic strategy passing most runs (ties: the lower mean speed loss)."""
-    from ..control.vsc import STRATEGIES
     def key(s):
         g = _sel(f, chassis, driver, mu, "vsc", s)
         return (int(g["pass"].sum()), -float(g["speed_loss_kmh"].mean()))
@@ -264,8 +258,6 @@ def _analysis(f, presets, auth, closing):
         rows = [f"{name}: {int(g['pass'].sum())}/{len(g)}" for name, g in cl.groupby("variant", sort=False)]
         L.append("  - What closes the mu 0.9 gap (equal_opposite unless named, left-first, coast): "
                  + "; ".join(rows) + ".")
-    from ..components.pump_motor import PumpMotorParams
-    from ..control.vsc import STRATEGIES, VSCParams
     v, w = VSCParams(), PumpMotorParams()
     worst = {c: min(STRATEGIES, key=lambda s_: int(_sel(f, c, mu=0.9, controller="vsc", strategy=s_)["pass"].sum()))
              for c in CHASSIS}
@@ -345,7 +337,6 @@ def _verdict_table(f, driver):
 
 
 def render_md(f: pd.DataFrame, info, presets, auth, closing, tuned=None) -> str:
-    from ..components.chassis import PRESETS
     L = ["# FMVSS 126 sine with dwell: hydrostatic VSC vs brake ESC vs none, on two chassis", "",
          "Generated by `python -m hydrojax.reports.paper` (module `hydrojax.reports.fmvss126`); every number below is "
          "read from `fmvss126.csv` in this folder. Full 7-DOF truck, dt = 10 ms, float32, 80 km/h entry, start SOC "
@@ -455,13 +446,10 @@ def render_md(f: pd.DataFrame, info, presets, auth, closing, tuned=None) -> str:
 
 def figures(out_dir, dt, base, a_ref, amplitude_deg, suffix=""):
     plt = pyplot()
-
-    import hydrojax as hj
-    from ..scenarios import sine_with_dwell
     labels = [("none", "none"), ("vsc", "reduce_one_side"), ("brake_esc", "none")]
     ds = [_design(base, c, s, 0.9) for c, s in labels]
     sc = sine_with_dwell(amplitude_deg, 1.0, reference_deg=a_ref)
-    _, h = hj.simulate(sc, ds, dt=dt, log_every=dt)
+    _, h = simulate(sc, ds, dt=dt, log_every=dt)
     t = h["time_s"] - sc.steer_start_s
     fig, ax = plt.subplots(1, 2, figsize=(13, 4.5))
     colors = ("k", "b", "r")

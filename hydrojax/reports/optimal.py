@@ -15,9 +15,20 @@ import os
 import time
 
 import numpy as np
+import pandas as pd                 # loaded anyway by .fidelity (hydrojax.sweep.runner)
+from jax import monitoring
 
+from .. import optimal as op
+from ..conventional import conventional_design
+from ..design import paper_design
 from ..devices import use_host_devices
-from ..fileio import pyplot, save_figure, write_atomic
+from ..fileio import pyplot, run_cli, save_figure, write_atomic
+from ..metrics import combined
+from ..models import QUASI_STATIC
+from ..models.quasi_static import DT
+from ..scenarios import drive_cycle
+from ..simulate import simulate
+from .fidelity import sweep_designs
 
 CYCLES = ("udds", "hwfet")
 # the convergence study: one setting changed at a time from the defaults
@@ -30,7 +41,6 @@ class _CompileClock:
     """XLA compile seconds since construction (jax.monitoring), to split a cold run's wall time."""
 
     def __init__(self):
-        from jax import monitoring
         self.s = 0.0
 
         def listen(event, duration, **_):
@@ -41,24 +51,17 @@ class _CompileClock:
 
 def _heuristic(designs, cycles):
     """The SOC thermostat on the quasi-static model at its cycle step: metrics per cycle."""
-    import hydrojax as hj
-    from ..models import QUASI_STATIC
-    from ..models.quasi_static import DT
-    return {c: hj.simulate(hj.drive_cycle(c), designs, dt=DT["cycle"], model=QUASI_STATIC)[0] for c in cycles}
+    return {c: simulate(drive_cycle(c), designs, dt=DT["cycle"], model=QUASI_STATIC)[0] for c in cycles}
 
 
 def paper_rows():
     """The paper design on each cycle: the bound (with its replay), the heuristic, the conventional truck."""
-    import hydrojax as hj
-    from .. import optimal as op
-    from ..conventional import conventional_design
-    from ..design import paper_design
     p = paper_design()
     heur = _heuristic([p], CYCLES)
     rows = {}
     for c in CYCLES:
-        dp = op.bound(hj.drive_cycle(c), [p])
-        conv, _ = hj.simulate(hj.drive_cycle(c), [conventional_design()], dt=0.01)
+        dp = op.bound(drive_cycle(c), [p])
+        conv, _ = simulate(drive_cycle(c), [conventional_design()], dt=0.01)
         h = heur[c]
         rows[c] = dict(
             mpg_dp=dp["mpg_dp"][0], mpg_label_dp=dp["mpg_label_dp"][0], fuel_kg_dp=dp["fuel_kg_dp"][0],
@@ -71,22 +74,19 @@ def paper_rows():
             soc_change=h["soc_end"][0] - h["soc_start"][0], flags=int(h["flags"][0]),
             conventional_mpg=conv["mpg_raw"][0], conventional_mpg_label=conv["mpg_label"][0])
         rows[c]["control_gap"] = float(op.control_gap(rows[c]["mpg_dp"], rows[c]["mpg_raw"], h["distance_m"][0],
-                                                      op.trace_distance(hj.drive_cycle(c))))
+                                                      op.trace_distance(drive_cycle(c))))
     return {c: {k: float(v) for k, v in r.items()} for c, r in rows.items()}
 
 
 def convergence_rows():
     """The paper design's bound (fuel, MPG, forward against backward) per discretisation variant and cycle."""
-    import hydrojax as hj
-    from .. import optimal as op
-    from ..design import paper_design
     p = paper_design()
     rows = []
     for label, kw in VARIANTS:
         row = dict(variant=label)
         for c in CYCLES:
             t0 = time.perf_counter()
-            dp = op.bound(hj.drive_cycle(c), [p], op.Settings(**kw), replay=False)
+            dp = op.bound(drive_cycle(c), [p], op.Settings(**kw), replay=False)
             row[f"{c}_mpg_dp"] = float(dp["mpg_dp"][0])
             row[f"{c}_fuel_kg_dp"] = float(dp["fuel_kg_dp"][0])
             row[f"{c}_forward_vs_backward_pct"] = float(100.0 * (dp["fuel_kg_dp"][0] / dp["dp_backward_kg"][0] - 1))
@@ -99,27 +99,22 @@ def convergence_rows():
 def sweep_study(config, n):
     """The first ``n`` valid designs of the sweep config: the bound on each cycle (UDDS timed, cold and warm), the
     heuristic on the same model, and the control gap."""
-    import hydrojax as hj
-    from .. import optimal as op
-    from .fidelity import sweep_designs
     cfg, var, designs = sweep_designs(config, n)
     heur = _heuristic(designs, CYCLES)
     clock = _CompileClock()
     out, timing = {}, {}
     for c in CYCLES:
         c0, t0 = clock.s, time.perf_counter()
-        out[c] = op.bound(hj.drive_cycle(c), designs, replay=False)
+        out[c] = op.bound(drive_cycle(c), designs, replay=False)
         timing[c] = dict(wall_s=time.perf_counter() - t0, compile_s=clock.s - c0)
     t0 = time.perf_counter()
-    op.bound(hj.drive_cycle("udds"), designs, replay=False)          # warm: the same program again
+    op.bound(drive_cycle("udds"), designs, replay=False)          # warm: the same program again
     timing["udds"]["warm_s"] = time.perf_counter() - t0
     return cfg, var, designs, heur, out, timing
 
 
 def _gap_table(var, heur, dp):
     """Per design and cycle: the bound, the heuristic, the gap; and whether the heuristic run is valid."""
-    import pandas as pd
-    from ..metrics import combined
     df = pd.DataFrame(var)
     for c in CYCLES:
         df[f"{c}.mpg_dp"] = dp[c]["mpg_dp"]
@@ -143,24 +138,20 @@ def _gap_table(var, heur, dp):
 
 def _with_gaps(df):
     """The control gaps of the table's rows (optimal.control_gap: NaN where the heuristic fell behind)."""
-    import hydrojax as hj
-    from .. import optimal as op
     for c in CYCLES:
         df[f"{c}.control_gap"] = op.control_gap(df[f"{c}.mpg_dp"], df[f"{c}.mpg_raw"], df[f"{c}.distance_m"],
-                                                op.trace_distance(hj.drive_cycle(c)))
+                                                op.trace_distance(drive_cycle(c)))
     both = np.isfinite(df["udds.control_gap"]) & np.isfinite(df["hwfet.control_gap"])
     df["combined.control_gap"] = np.where(both, op.control_gap(df["combined.mpg_dp"], df["combined.mpg_raw"]), np.nan)
     return df
 
 
 def _spearman(x, y):
-    import pandas as pd
     ok = np.isfinite(x) & np.isfinite(y)
     return float(pd.Series(x[ok]).rank().corr(pd.Series(y[ok]).rank())) if ok.sum() > 2 else float("nan")
 
 
 def _plot_gap(df, varied, path):
-    import pandas as pd
     plt = pyplot()
     gaps = [f"{c}.control_gap" for c in CYCLES] + ["combined.control_gap"]
     fig, axes = plt.subplots(len(gaps), len(varied), figsize=(2.9 * len(varied), 2.5 * len(gaps)), squeeze=False)
@@ -197,11 +188,8 @@ def _f(x, nd=4):
 
 
 def report(paper, conv_rows, df, varied, timing, n_designs, wall):
-    import hydrojax as hj
-    import pandas as pd
-    from .. import optimal as op
     s = op.Settings()
-    trace_km = {c: op.trace_distance(hj.drive_cycle(c), s) / 1000.0 for c in CYCLES}
+    trace_km = {c: op.trace_distance(drive_cycle(c), s) / 1000.0 for c in CYCLES}
     lines = ["# The DP fuel bound: the best each design can do", "",
              "Generated by `python -m hydrojax.reports.optimal` (every number below is computed in that run; "
              f"{wall / 60:.0f} min on this machine). The bound (`hydrojax.optimal`, docs/model.md section 27) is the "
@@ -385,7 +373,6 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
 
 
 def main(argv=None) -> int:
-    from ..fileio import run_cli
     use_host_devices()
     return run_cli("hydrojax.reports.optimal", _main, argv)
 
@@ -402,7 +389,6 @@ def _main(argv) -> int:
     os.makedirs(args.out, exist_ok=True)
     data_json, data_csv = os.path.join(args.out, "optimal.json"), os.path.join(args.out, "optimal_designs.csv")
     if args.render_only:
-        import pandas as pd
         with open(data_json) as f:
             data = json.load(f)
         df = _with_gaps(pd.read_csv(data_csv))

@@ -18,9 +18,19 @@ import sys
 import time
 
 import numpy as np
+import pandas as pd                 # loaded anyway by .fmvss126
 
-from ..fileio import pyplot, save_figure, write_atomic
+from ..control.engagement import ENGAGEMENTS
+from ..conventional import conventional_design
+from ..cycles import load_cycle
+from ..design import mass_breakdown, paper_design
 from ..devices import use_host_devices
+from ..fileio import check_output, check_writable, pyplot, read_json, run_cli, save_figure, write_atomic, write_marker
+from ..metrics import combined, label_city, label_highway
+from ..scenarios import drive_cycle
+from ..simulate import DEFAULT_DT, simulate
+from ..units import RPM
+from . import fmvss126
 
 EPA_LABEL = {"udds": 14.0, "hwfet": 18.0}          # 2009-10 F-150 4WD 4.6 L, fueleconomy.gov (SPEC §6)
 PAPER = {("4WD", "udds"): 36.0, ("4WD", "hwfet"): 10.0, ("FWD", "udds"): 56.0, ("FWD", "hwfet"): 25.0}
@@ -48,23 +58,20 @@ def _commit():
 
 
 def _run(cycles, designs, dt):
-    import hydrojax as hj
-    return {c: hj.simulate(hj.drive_cycle(c), designs, dt=dt)[0] for c in cycles}
+    return {c: simulate(drive_cycle(c), designs, dt=dt)[0] for c in cycles}
 
 
 def _engagements():
-    from hydrojax.control.engagement import ENGAGEMENTS
     return ENGAGEMENTS
 
 
 def hybrid_cases():
     """(layout, loss set, engagement, basis, design): every layout and loss set in every engagement mode at the
     design's derived test mass, and the paper basis (the paper's mode, always, at its 3629 kg)."""
-    import hydrojax as hj
     out = []
     for ls in ("pourmovahed_uw", "manufacturer"):
         for lay in ("4WD", "FWD", "FWD-110"):
-            d = hj.paper_design(lay, ls)
+            d = paper_design(lay, ls)
             for k, name in enumerate(_engagements()):
                 out.append((lay, ls, name, "derived mass",
                             d.replace(**{"allocation.engagement": float(k), "vehicle.chassis.mass": None,
@@ -95,7 +102,6 @@ def _row(layout, ls, engagement, basis, cycle, mass, m, i, base_raw):
 def table1(dt):
     """Every row of table1.csv: the stock truck (its 2722 kg EPA test weight, and the paper-basis like-for-like mass
     3629/1.2), each hybrid case of :func:`hybrid_cases`."""
-    from hydrojax.conventional import conventional_design
     conv = [("conventional", 2722.0), ("conventional-like", PAPER_MASS_KG / 1.2)]
     cases = hybrid_cases()
     t0 = time.perf_counter()
@@ -119,8 +125,7 @@ def table1(dt):
 def sensitivities(dt):
     """One driving coefficient at a time around the 4WD pourmovahed_uw truck at its derived mass: the sensitivity
     rows table1.md quotes. ``(name, design)`` pairs, run in one batch."""
-    import hydrojax as hj
-    base = hj.paper_design()
+    base = paper_design()
     cases = [(f"engagement {name}", base.replace(**{"allocation.engagement": float(k), "vehicle.chassis.mass": None,
                                                    "vehicle.chassis.maneuver_mass": None,
                                          "vehicle.chassis.izz": None}))
@@ -145,7 +150,6 @@ def sensitivities(dt):
 
 
 def _combined_label(u, h, i):
-    from hydrojax.metrics import combined
     return combined(float(u["mpg_label"][i]), float(h["mpg_label"][i]))
 
 
@@ -160,7 +164,6 @@ def _trace(r):
 
 
 def render_md(rows, sens, conv_check, masses):
-    from hydrojax.metrics import combined
     r = {(x["layout"], x["loss_set"], x["engagement"], x["basis"], x["cycle"]): x for x in rows}
     stock = {x["cycle"]: x for x in rows if x["layout"] == "conventional"}
     stock_comb = combined(stock["udds"]["mpg_label"], stock["hwfet"]["mpg_label"])
@@ -229,7 +232,6 @@ def render_md(rows, sens, conv_check, masses):
 
 def _explain(rows, sens, stock_comb):
     """The gap analysis, every number taken from the rows and the sensitivity runs."""
-    from hydrojax.metrics import combined, label_city, label_highway
     r = {(x["layout"], x["loss_set"], x["engagement"], x["basis"], x["cycle"]): x for x in rows}
     s = {x["case"]: x for x in sens}
     pct = lambda a, b: 100 * (a / b - 1)
@@ -249,7 +251,6 @@ def _explain(rows, sens, stock_comb):
     heavy = s["always, at the paper's 3629 kg"]
     base = s["engagement always"]
     sf05, sf1 = s["always, start fuel 0.5 g"], s["always, start fuel 1 g"]
-    from hydrojax.cycles import load_cycle
     cyc = load_cycle("udds")
     speeds, udds_s = np.asarray(cyc[2]), float(np.asarray(cyc[1])[-1])
     standstill = 100.0 * float(np.mean(speeds < 0.01))
@@ -311,11 +312,8 @@ def _explain(rows, sens, stock_comb):
 
 def fig6(out_dir, dt):
     plt = pyplot()
-
-    import hydrojax as hj
-    from hydrojax.units import RPM
-    sc = hj.drive_cycle("udds", duration_s=400)
-    m, h = hj.simulate(sc, [hj.paper_design("4WD"), hj.paper_design("FWD")], dt=dt, log_every=0.1)
+    sc = drive_cycle("udds", duration_s=400)
+    m, h = simulate(sc, [paper_design("4WD"), paper_design("FWD")], dt=dt, log_every=0.1)
     t = h["time_s"]
     fig, ax = plt.subplots(2, 2, figsize=(13, 8))
     a = ax[0, 0]
@@ -336,7 +334,7 @@ def fig6(out_dir, dt):
     a.set_xlabel("time (s)"); a.set_ylabel("P/M shaft torque (N m)"); a.legend()
     a.set_title("(c) wheel P/M torques, 2 vs 4 motors")
     a = ax[1, 1]
-    e = hj.paper_design().engine
+    e = paper_design().engine
     w = e.fuel_map.axis(0); tq = e.fuel_map.axis(1)
     W, T = np.meshgrid(w, tq, indexing="ij")
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -358,7 +356,6 @@ def fig6(out_dir, dt):
 
 
 def main(argv=None) -> int:
-    from ..fileio import run_cli
     use_host_devices()            # split each batch over the CPU cores (before JAX starts)
     return run_cli("hydrojax.reports.paper", _main, argv)
 
@@ -371,11 +368,7 @@ def _main(argv) -> int:
                     help="write only the fuel-economy part (table1, fig6) or only the handling part (fmvss126, "
                          "fig7, fig8); default both")
     args = ap.parse_args(argv)
-    import pandas as pd
-
-    import hydrojax as hj
-    from ..fileio import check_output, check_writable, read_json, write_marker
-    dt = hj.DEFAULT_DT if args.dt is None else args.dt
+    dt = DEFAULT_DT if args.dt is None else args.dt
     check_output(args.out)              # it overwrites its files: never in a folder hydrojax did not write
     check_writable(args.out)
     os.makedirs(args.out, exist_ok=True)
@@ -394,8 +387,7 @@ def _main(argv) -> int:
         print("Fig. 6 ...", flush=True)
         fig = fig6(args.out, dt)
         conv_check = [(r["cycle"], r["mpg_raw"], r["mpg_label"]) for r in rows if r["layout"] == "conventional"]
-        from ..design import mass_breakdown
-        masses = [(f"{lay}, {eng}", mass_breakdown(hj.paper_design(lay).replace(**{"allocation.engagement": float(k)})))
+        masses = [(f"{lay}, {eng}", mass_breakdown(paper_design(lay).replace(**{"allocation.engagement": float(k)})))
                   for lay in ("4WD", "FWD", "FWD-110") for k, eng in ((0, "no clutches"), (2, "clutches"))]
         df = pd.DataFrame(rows, columns=COLUMNS)
         for name, text in (("table1.csv", df.to_csv(index=False, float_format="%.4f")),
@@ -404,7 +396,6 @@ def _main(argv) -> int:
         run.update(table1_s=round(t_table, 2), figures=[os.path.basename(fig)])
         written += ["table1.csv", "table1.md", os.path.basename(fig)]
     if args.only in (None, "fmvss126"):
-        from . import fmvss126
         print("FMVSS 126: slowly increasing steer, then the sine-with-dwell series ...", flush=True)
         info = fmvss126.write(args.out, dt)
         run["fmvss126"] = info

@@ -16,10 +16,29 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import os
 import sys
 import time
+
+import jax
+import pandas as pd                  # loaded anyway by .runner and .report
+
+from ..cycles import CycleError
+from ..design import check_rules
 from ..devices import use_host_devices
+from ..fileio import (MARKER, check_output, check_writable, os_error, output_entries, read_json, read_marker,
+                      remove_output, run_cli, versions as package_versions, write_marker)
+from ..models.quasi_static import DT
+from ..scenarios import drive_cycle
+from ..version import __version__
+from . import executors, runner, sensitivity   # executors.compilation_cache, runner.run_sweep: looked up when called
+from .config import QMC, ConfigError, config_files, load_config, sample_quality, variations
+from .executors import ExecutorError, LocalExecutor, connect, parse_scheduler
+from .pareto import dominance_rank, non_dominated
+from .report import write_page, write_report
+from .runner import _write_atomic, build_design, config_from_json, config_json, dump_json
+from .show import show_design
 
 MAX_DESIGNS = 1_000_000      # default --max-designs: about a day on 2 CPU cores for the paper's scenarios
 DESIGN_BYTES = 8_000         # this process's memory per design: its results row (~1.5 kB in pandas, ~2 kB of CSV in
@@ -32,7 +51,6 @@ def _fail(msg: str) -> int:
 
 
 def _config_hash(cfg) -> str:
-    from .config import config_files
     h = hashlib.sha256()
     for p in config_files(cfg.path):
         with open(p, "rb") as f:
@@ -65,9 +83,7 @@ def _estimate(cfg, n):
     re-runs (:data:`SCREEN_FRONT` plus ``run.screen_neighbours`` designs); every design its host time
     (:data:`HOST_S_PER_DESIGN`), and with ``scenarios.optimal`` its DP bounds (:data:`DP_S_PER_CYCLE_S`). Returns
     (s, the overall design-s/s it assumes)."""
-    import hydrojax as hj
-    from ..models.quasi_static import DT
-    scen = [(hj.drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
+    scen = [(drive_cycle(c).duration_s, "cycle") for c in cfg.cycles]
     scen += [(30.0, "acceleration")] if cfg.acceleration else []
     seconds = sum(s for s, _ in scen)
     quasi = cfg.fidelity in ("quasi_static", "screen")
@@ -87,9 +103,6 @@ def _estimate(cfg, n):
 
 def _require_a_valid_design(cfg, n):
     """Stop before anything is written if no generated design passes the rules (the first one's reasons shown)."""
-    from ..design import check_rules
-    from .config import ConfigError, variations
-    from .runner import build_design
     first = None
     for lo in range(0, n, cfg.chunk):               # generated chunk by chunk, as the tasks do
         for v in variations(cfg, lo, lo + cfg.chunk):
@@ -111,7 +124,6 @@ def _size(x: float, units) -> str:
 
 def _check_size(cfg, n, limit):
     """Refuse a sweep over ``limit`` designs before anything is generated, with its memory and time estimate."""
-    from .config import QMC, ConfigError
     if n <= limit:
         return
     seconds, rate = _estimate(cfg, n)
@@ -119,9 +131,8 @@ def _check_size(cfg, n, limit):
     factors = " x ".join([f"samples {cfg.samples}"] * bool(cfg.ranges)
                          + [f"{len(v)} {k}" for k, v in {**cfg.grid, **cfg.choices}.items()])
     if cfg.sensitivity:                 # SALib's sample: n rows of every factor, held whole in every process
-        from .sensitivity import block, factors as names
-        lhs = n * len(names(cfg)) * 8
-        factors = f"{cfg.samples} {cfg.sensitivity} base samples x {block(cfg)} designs each"
+        lhs = n * len(sensitivity.factors(cfg)) * 8
+        factors = f"{cfg.samples} {cfg.sensitivity} base samples x {sensitivity.block(cfg)} designs each"
     raise ConfigError(
         f"variations: {n} designs ({factors}) is over the limit of {limit} designs: about "
         f"{_size(n * DESIGN_BYTES, BYTES)} of memory here for the results ({DESIGN_BYTES // 1000} kB per design)"
@@ -149,9 +160,6 @@ def run(argv) -> int:
     args = ap.parse_args(argv)
     if args.max_designs < 1:
         return _fail(f"--max-designs {args.max_designs}: expected a positive integer")
-    from ..fileio import check_output, check_writable, output_entries
-    from .config import ConfigError, load_config
-    from .executors import ExecutorError, LocalExecutor, connect, parse_scheduler
     if args.scheduler is not None:
         try:
             parse_scheduler(args.scheduler)
@@ -161,7 +169,6 @@ def run(argv) -> int:
         cfg = load_config(args.config)
         n = cfg.count()
         _check_size(cfg, n, args.max_designs)          # before any design is generated
-        import jax
         with jax.enable_x64(cfg.dtype == "float64"):    # as the tasks build designs: the paper design is cached
             _require_a_valid_design(cfg, n)             # per process, in the precision of its first use
     except ConfigError as e:
@@ -198,11 +205,6 @@ def run(argv) -> int:
 def _resume_conflict(path, cfg, out, config_hash) -> str | None:
     """Why the sweep in ``out`` cannot be continued with this config and this hydrojax (None if it can): its marker
     and run.json must name this version and config hash, and its sweep_config.json this resolved config."""
-    import json
-
-    import hydrojax
-    from ..fileio import MARKER, read_json, read_marker
-    from .runner import config_json
     facts = []
     marker = read_marker(out)
     if marker is not None:
@@ -214,9 +216,9 @@ def _resume_conflict(path, cfg, out, config_hash) -> str | None:
         return (f"--resume: {out!r} has no {MARKER} marker nor run.json: it was started by an older hydrojax, whose "
                 f"rows are not to be mixed with this one's; use --force to start over")
     for name, version, h in facts:
-        if version != hydrojax.__version__:
+        if version != __version__:
             return (f"--resume: the sweep in {out!r} was written by hydrojax {version} ({name}), this is "
-                    f"{hydrojax.__version__}: its rows are not to be mixed with this version's; use --force to start "
+                    f"{__version__}: its rows are not to be mixed with this version's; use --force to start "
                     f"over or choose another --out")
         if h != config_hash:
             return (f"--resume: {path!r} differs from the config the sweep in {out!r} was started with ({name}: "
@@ -230,22 +232,11 @@ def _resume_conflict(path, cfg, out, config_hash) -> str | None:
 
 
 def _run(args, cfg, n, out, executor, config_hash) -> int:
-    from ..fileio import os_error, remove_output, write_marker
-    from .config import sample_quality
-    from .executors import ExecutorError, compilation_cache
     if args.force:
         remove_output(out)
     os.makedirs(out, exist_ok=True)
     write_marker(out, "hydrojax.sweep", config_hash=config_hash)      # first: --force may delete it, --resume checks it
-    cache = compilation_cache(args.cache)
-
-    import jax
-
-    import hydrojax as hj
-    from .pareto import dominance_rank, non_dominated
-    from . import runner
-    from .report import write_report
-    from .runner import config_json, dump_json, run_sweep
+    cache = executors.compilation_cache(args.cache)
     os.makedirs(out, exist_ok=True)
     dump_json(os.path.join(out, "sweep_config.json"), config_json(cfg))
     where = (f"{jax.local_device_count()} device(s)" if executor.workers is None else
@@ -254,7 +245,7 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
           f"{', '.join(cfg.scenario_names)}, {where}; writing {out}", flush=True)
     t0 = time.perf_counter()
     try:
-        df, info = run_sweep(cfg, out, executor=executor)
+        df, info = runner.run_sweep(cfg, out, executor=executor)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished chunks are kept in {out}; continue with --resume", file=sys.stderr)
         return 130
@@ -275,18 +266,15 @@ def _run(args, cfg, n, out, executor, config_hash) -> int:
     df_out = df.copy()
     df_out["pareto"] = front
     df_out["dominance_rank"] = dominance_rank(vals, senses, feasible)
-    from .runner import _write_atomic
     _write_atomic(os.path.join(out, "results.csv"), df_out.to_csv(index=False))
     _write_atomic(os.path.join(out, "pareto.csv"), df_out[front].to_csv(index=False))
     report_cfg = _report_config(cfg)
     indices = None
     if cfg.sensitivity:
-        from .sensitivity import analyze
-        indices = analyze(cfg, df)
+        indices = sensitivity.analyze(cfg, df)
         _write_atomic(os.path.join(out, "sensitivity.csv"), indices.to_csv(index=False))
     files = write_report(out, df, report_cfg, front, indices)
-    sim_seconds = sum(hj.drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
-    from ..fileio import versions as package_versions
+    sim_seconds = sum(drive_cycle(c).duration_s for c in cfg.cycles) + (30.0 if cfg.acceleration else 0.0)
     versions = package_versions()
     ex = executor.describe()            # on a cluster the devices are the workers', not this process's
     devices = (dict(device_count=jax.local_device_count(), devices=str(jax.devices())) if "worker_devices" not in ex
@@ -326,13 +314,9 @@ def show(argv) -> int:
     args = ap.parse_args(argv)
     if args.front and args.out:
         return _fail("--out: not with --front (each design goes to <sweep_dir>/show_<id>/)")
-    import json
     path = os.path.join(args.sweep_dir, "sweep_config.json")
     if not os.path.exists(path):
         return _fail(f"{args.sweep_dir!r} is not a sweep folder (no sweep_config.json)")
-    from ..cycles import CycleError
-    from ..fileio import check_output, check_writable
-    from .runner import config_from_json
     try:
         with open(path, encoding="utf-8") as f:
             cfg = config_from_json(json.load(f))
@@ -340,7 +324,6 @@ def show(argv) -> int:
         return _fail(f"{path!r} is not a sweep config this hydrojax can read ({type(e).__name__}: {e})")
     ids = [args.design]
     if args.front:
-        import pandas as pd
         results = os.path.join(args.sweep_dir, "results.csv")
         if not os.path.exists(results):
             return _fail(f"{args.sweep_dir!r} has no results.csv (the sweep is not finished)")
@@ -352,7 +335,6 @@ def show(argv) -> int:
     for out in outs:                        # every folder checked before the first is written
         check_output(out)
         check_writable(out)
-    from .show import show_design
     for i, out in zip(ids, outs):
         try:
             files = show_design(cfg, i, out)
@@ -362,7 +344,6 @@ def show(argv) -> int:
             return _fail(f"{path!r}: {e}")
         print(f"{i}: wrote " + ", ".join(files), flush=True)
     if args.front:
-        from .report import write_page
         sens = os.path.join(args.sweep_dir, "sensitivity.csv")
         indices = pd.read_csv(sens) if cfg.sensitivity and os.path.exists(sens) else None
         page = write_page(args.sweep_dir, df, _report_config(cfg), df["pareto"].astype(bool).to_numpy(), indices)
@@ -371,7 +352,6 @@ def show(argv) -> int:
 
 
 def main(argv=None) -> int:
-    from ..fileio import run_cli
     use_host_devices()            # split each chunk over the CPU cores (before JAX starts)
     argv = sys.argv[1:] if argv is None else argv
     return run_cli("hydrojax.sweep", lambda a: show(a[1:]) if a and a[0] == "show" else run(a), argv)

@@ -79,8 +79,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..components import engine as eng
+from ..components import tire as ty
+from ..components.pump_motor_maps import load_map_csv
 from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, read_header  # the shared grammar
 from ..configs import fail as _fail, number as _number, table as _table
+from ..cycles import SHIPPED_CYCLES, CycleError, load_cycle
+from ..design import parameters
+from ..handling import SUMMARY_METRICS
+from ..optimal import COMBINED_METRICS, CYCLE_METRICS
+from ..simulate import METRICS
+from ..tune.config import ConfigError as TuneError
+from ..tune.config import load_config as load_tune
 from . import sensitivity
 
 __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations", "config_files", "CATEGORICAL",
@@ -155,13 +165,11 @@ class SweepConfig:
 
 
 def _cycle_name(c: str) -> str:
-    from ..cycles import SHIPPED_CYCLES
     return c.lower() if c.lower() in SHIPPED_CYCLES else os.path.splitext(os.path.basename(c))[0]
 
 
 def load_config(path: str) -> SweepConfig:
     """Read and validate a sweep config (no simulation, nothing written). Raises ConfigError."""
-    from ..design import parameters
     cfg, here, name, base = read_header(path, TOP_KEYS)
     table = parameters().set_index("path")
     for key, value in base.items():
@@ -253,7 +261,6 @@ def load_config(path: str) -> SweepConfig:
     cycles = scen.get("cycles", ["udds", "hwfet"])
     if not isinstance(cycles, list) or not all(isinstance(c, str) for c in cycles):
         _fail(f"scenarios.cycles = {cycles!r}: expected a list of cycle names or CSV paths")
-    from ..cycles import SHIPPED_CYCLES, CycleError, load_cycle
     resolved = []
     for c in cycles:
         c2 = c if c.lower() in SHIPPED_CYCLES or os.path.isabs(c) else os.path.join(here, c)
@@ -347,8 +354,6 @@ def load_config(path: str) -> SweepConfig:
         if not isinstance(tune.get("config"), str):
             _fail(f"tune.config = {tune.get('config')!r}: expected the path of a hydrojax.tune config")
         tune_path = tune["config"] if os.path.isabs(tune["config"]) else os.path.join(here, tune["config"])
-        from ..tune.config import ConfigError as TuneError
-        from ..tune.config import load_config as load_tune
         try:
             load_tune(tune_path)
         except (TuneError, OSError) as e:
@@ -403,15 +408,12 @@ def _check_value(key, value, table, where):
 
 
 def _check_metric(metric, scen_names, key, optimal=False):
-    from ..simulate import METRICS
-    from ..optimal import CYCLE_METRICS, COMBINED_METRICS
     if not isinstance(metric, str) or metric.count(".") != 1:
         _fail(f"{key} = {metric!r}: expected '<scenario>.<metric>'")
     scen, name = metric.split(".")
     allowed = set(scen_names) | (set(METRIC_SCENARIOS) if {"udds", "hwfet"} <= set(scen_names) else set())
     if scen not in allowed:
         _fail(f"{key} = {metric!r}: scenario {scen!r} is not run (run: {', '.join(sorted(allowed))})")
-    from ..handling import SUMMARY_METRICS
     valid = ({"mpg_raw", "mpg_label"} if scen == "combined" else set(SUMMARY_METRICS) if scen == "handling"
              else set(METRICS))
     if optimal and scen not in ("accel", "handling"):          # the DP bound's metrics (scenarios.optimal)
@@ -421,9 +423,6 @@ def _check_metric(metric, scen_names, key, optimal=False):
 
 
 def _check_data(data):
-    from ..components import engine as eng
-    from ..components import tire as ty
-    from ..components.pump_motor_maps import load_map_csv
     loaders = dict(engine_map=eng.load_map_csv, engine_wot=eng.load_wot_csv, wheel_pm_map=load_map_csv,
                    pump_map=load_map_csv, tire=ty.tire_params_from_tir)
     for key in sorted(data):
@@ -438,7 +437,7 @@ def _qmc_unit(method, n, k, seed, scramble, optimization):
     """The whole quasi-random sample of a sweep in [0, 1)^k (scipy.stats.qmc, seeded), once per process: a Latin
     hypercube's strata and a sequence's scrambling span all ``n`` samples, so it holds n x k floats (8 bytes per
     sample and range), never the designs."""
-    from scipy.stats import qmc
+    from scipy.stats import qmc  # heavy: scipy.stats only for a QMC sample
     engine = getattr(qmc, QMC[method])(d=k, scramble=scramble, optimization=optimization,
                                        rng=np.random.default_rng(seed))
     u = engine.random(n)
@@ -469,12 +468,12 @@ def sample_quality(cfg: SweepConfig) -> dict:
     elif cfg.sensitivity:           # every factor, the discrete ones at their unit coordinates
         u = sensitivity.unit_sample(cfg)
         if len(u) <= DISCREPANCY_MAX:
-            from scipy.stats import qmc
+            from scipy.stats import qmc  # heavy: scipy.stats only for the discrepancy
             out["discrepancy"] = float(qmc.discrepancy(np.clip(u, 0.0, 1.0), method="CD"))
     elif cfg.samples > DISCREPANCY_MAX:
         out["discrepancy_note"] = f"not computed above {DISCREPANCY_MAX} samples (its cost grows with n^2)"
     else:
-        from scipy.stats import qmc
+        from scipy.stats import qmc  # heavy: scipy.stats only for the discrepancy
         out["discrepancy"] = float(qmc.discrepancy(_unit_rows(cfg, k, 0, cfg.samples), method="CD"))
     return out
 

@@ -14,6 +14,8 @@ import os
 import time
 import uuid
 
+import jax
+
 from ..devices import DEVICE_FLAG
 from .runner import REFERENCES, _local, is_rerun, task_rows
 
@@ -31,7 +33,6 @@ class ExecutorError(RuntimeError):
 
 def compilation_cache(path=None) -> str:
     """Point JAX's persistent compilation cache at ``path`` (default ``$HYDROJAX_CACHE`` or ~/.cache/hydrojax/jax)."""
-    import jax
     path = (path or os.environ.get("HYDROJAX_CACHE")
             or os.path.join(os.path.expanduser("~"), ".cache", "hydrojax", "jax"))
     os.makedirs(path, exist_ok=True)
@@ -84,7 +85,6 @@ def run_task(spec, task, designs_override, cache):
 
 
 def _worker_facts() -> dict:
-    import jax
     return dict(devices=jax.local_device_count(), platform=jax.devices()[0].platform, pid=os.getpid())
 
 
@@ -107,7 +107,7 @@ class DaskExecutor:
         return len(self.client.nthreads())
 
     def map(self, spec, tasks, designs_override=None):
-        from distributed import as_completed
+        from distributed import as_completed  # optional: the dask extra
         token = uuid.uuid4().hex[:8]      # a fresh key per run: a rerun of the same config is not an old result
         futures = [self.client.submit(run_task, spec, t, designs_override, self.cache, pure=False,
                                       retries=self.retries, key=f"hydrojax-{_task_name(t).replace(' ', '-')}-{token}")
@@ -147,8 +147,8 @@ def parse_scheduler(text: str):
                                 f"LocalCluster started here), e.g. local:2")
         return "local", int(n)
     try:
-        from distributed.comm.addressing import parse_address, parse_host_port
-        from distributed.comm.registry import backends
+        from distributed.comm.addressing import parse_address, parse_host_port  # optional: the dask extra
+        from distributed.comm.registry import backends  # optional: the dask extra
     except ImportError:
         raise ExecutorError(f"--scheduler {text!r} needs Dask.distributed, which is not installed: {INSTALL}") from None
     try:
@@ -168,7 +168,7 @@ def connect(scheduler: str, cache=None, timeout: float = CONNECT_TIMEOUT_S, retr
     ``local:N``. Fails within ``timeout`` seconds with an ExecutorError naming the address; creates no files."""
     kind, value = parse_scheduler(scheduler)
     try:
-        from distributed import Client, LocalCluster
+        from distributed import Client, LocalCluster  # optional: the dask extra
     except ImportError:
         raise ExecutorError(f"--scheduler needs Dask.distributed, which is not installed: {INSTALL}") from None
     if kind == "local":

@@ -51,7 +51,7 @@ def _cell(v):
 
 
 def _pareto(sw, xi, yi):
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go  # heavy: plotly only for report.html
     x, y = sw.values[:, xi], sw.values[:, yi]
     columns = list(dict.fromkeys(sw.metrics + sw.varied + [c["metric"] for c in sw.constraints]))
     drawable = np.isfinite(x) & np.isfinite(y)
@@ -105,7 +105,7 @@ def _pareto(sw, xi, yi):
 
 
 def _parallel(sw):
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go  # heavy: plotly only for report.html
     rows = np.flatnonzero(sw.feasible)
     dims = []
     for v in sw.varied:
@@ -133,8 +133,8 @@ def _parallel(sw):
 
 
 def _sensitivity(indices, kind):
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
+    import plotly.graph_objects as go  # heavy: plotly only for report.html
+    from plotly.subplots import make_subplots  # heavy: plotly only for report.html
     metrics = list(dict.fromkeys(indices["metric"]))
     a, b = ("ST", "S1") if kind == "sobol" else ("mu_star", "sigma")
     fig = make_subplots(rows=1, cols=len(metrics), subplot_titles=metrics, horizontal_spacing=0.12)
@@ -178,7 +178,7 @@ code{font-size:11px}"""
 def write_html(out_dir, sw, indices=None, kind=None) -> str:
     """Write ``report.html`` for the sweep ``sw`` (``report._Sweep``) and, with ``indices`` (the sensitivity table)
     and its ``kind``, its sensitivity chart. Returns the file name."""
-    from plotly.offline import get_plotlyjs
+    from plotly.offline import get_plotlyjs  # heavy: plotly only for report.html
     figures = []
     if len(sw.metrics) >= 2:
         xi, yi = (0, 1) if sw.senses[0] == "min" and sw.senses[1] == "max" else (1, 0)

@@ -14,12 +14,30 @@ import os
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from .. import handling, optimal
+from ..components import engine as eng
+from ..components import tire as ty
+from ..components.pump_motor_maps import load_map_csv
+from ..conventional import ConventionalDesign, conventional_design
+from ..design import Design, check_rules, from_values, paper_design
 from ..devices import use_host_devices
-from ..fileio import write_atomic as _write_atomic
+from ..fileio import read_json, write_atomic as _write_atomic
+from ..metrics import combined
+from ..models import QUASI_STATIC
+from ..models.quasi_static import default_dt
+from ..optimal import control_gap
+from ..scenarios import acceleration, drive_cycle
+from ..simulate import FLAGS, batched, simulate
+from ..tune.config import load_config as load_tune
+from ..tune.run import tune_designs
 from .config import CATEGORICAL, METRIC_SCENARIOS, SweepConfig, variations
+from .pareto import non_dominated, screen_selection
+from .report import constraint_ok
 
 __all__ = ["build_design", "run_sweep", "assemble", "STATUS", "CHUNK_DIR", "REFERENCES", "RERUN_DIR", "SELECTION",
            "reference_rows", "task_rows", "task_fidelity", "spec_text", "pending", "rerun_tasks", "feasible",
@@ -37,21 +55,16 @@ def build_design(cfg: SweepConfig, variation: dict):
     """The resolved design for one variation (:func:`hydrojax.design.from_values`): the paper design of the chosen
     layout, loss set and chassis, the config's data files and base overrides, then the variation; derived defaults
     follow their parents unless set explicitly."""
-    from ..design import from_values
     return from_values({**cfg.base, **variation}, **_user_data(tuple(sorted(cfg.data.items())), _x64()))
 
 
 def _x64() -> bool:
-    import jax
     return bool(jax.config.jax_enable_x64)
 
 
 @functools.lru_cache(maxsize=4)
 def _user_data(items, x64) -> dict:
     """``from_values``' data arguments from the config's [data] files, read once per process and precision."""
-    from ..components import engine as eng
-    from ..components import tire as ty
-    from ..components.pump_motor_maps import load_map_csv
     data = dict(items)
     out = {}
     if "engine_map" in data or "engine_wot" in data:
@@ -65,16 +78,14 @@ def _user_data(items, x64) -> dict:
 
 
 def _scenarios(cfg: SweepConfig):
-    import hydrojax as hj
-    out = [(name, hj.drive_cycle(c)) for name, c in zip(cfg.scenario_names, cfg.cycles)]
+    out = [(name, drive_cycle(c)) for name, c in zip(cfg.scenario_names, cfg.cycles)]
     if cfg.acceleration:
-        out.append(("accel", hj.acceleration()))
+        out.append(("accel", acceleration()))
     return out
 
 
 def _status(per_scen: dict, i: int):
     """(status, reason) of design i from its per-scenario flags."""
-    from ..simulate import FLAGS
     reasons = []
     worst = "ok"
     for name, m in per_scen.items():
@@ -95,13 +106,11 @@ def _status(per_scen: dict, i: int):
 
 
 def _combined(row: dict):
-    from ..metrics import combined
     for m in ("mpg_label", "mpg_raw", "mpg_label_dp", "mpg_dp"):
         u, h = row.get(f"udds.{m}"), row.get(f"hwfet.{m}")
         if u is not None and h is not None:
             row[f"combined.{m}"] = float(combined(u, h)) if u > 0 and h > 0 else float("nan")
     if "combined.mpg_dp" in row:                     # defined where both cycles' gaps are
-        from ..optimal import control_gap
         both = all(np.isfinite(row.get(f"{c}.control_gap", np.nan)) for c in ("udds", "hwfet"))
         row["combined.control_gap"] = float(control_gap(row["combined.mpg_dp"], row["combined.mpg_raw"])) if both \
             else float("nan")
@@ -110,8 +119,6 @@ def _combined(row: dict):
 def _handling(cfg, designs):
     """SIS -> A -> the sine-with-dwell series per design (two dependent batched runs, SPEC §9); the conventional
     truck has no stability control to test, so its row gets NaN and no flag."""
-    from .. import handling
-    from ..conventional import ConventionalDesign
     if isinstance(designs[0], ConventionalDesign):
         n = len(designs)
         out = {k: np.full(n, np.nan) for k in handling.SUMMARY_METRICS}
@@ -136,9 +143,6 @@ def _model(cfg, scenario, designs, fidelity) -> dict:
     """``simulate``'s model and step for a scenario of the sweep: the quasi-static model at its own step for a
     quasi-static task on a hybrid (the conventional reference has no quasi-static model), else the dynamic one at
     ``run.dt``."""
-    from ..design import Design
-    from ..models import QUASI_STATIC
-    from ..models.quasi_static import default_dt
     if fidelity == "quasi_static" and isinstance(designs[0], Design):
         return dict(dt=default_dt(scenario), model=QUASI_STATIC)
     return dict(dt=cfg.dt)
@@ -146,18 +150,12 @@ def _model(cfg, scenario, designs, fidelity) -> dict:
 
 def _simulate_rows(cfg, designs, ids, kinds, variations, scenarios, fidelity):
     """Simulate a list of designs (all valid) on every scenario; one row per design."""
-    import jax.numpy as jnp
-
-    import hydrojax as hj
-    from ..design import Design
-    from ..simulate import batched
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     per_scen = {}
     batch = batched(designs)                    # stacked once for every scenario
     for name, sc in scenarios:
-        per_scen[name], _ = hj.simulate(sc, batch, dtype=dtype, **_model(cfg, sc, designs, fidelity))
+        per_scen[name], _ = simulate(sc, batch, dtype=dtype, **_model(cfg, sc, designs, fidelity))
     if cfg.optimal and isinstance(designs[0], Design):        # the conventional truck has no controller to bound
-        from .. import optimal
         for name, sc in scenarios:
             if sc.kind == "cycle":
                 dp = optimal.bound(sc, batch, dtype=dtype, replay=False)
@@ -189,11 +187,9 @@ def _chunk_path(out_dir, k):
 
 def reference_rows(cfg: SweepConfig):
     """The paper design and the conventional truck, marked, outside the design count."""
-    from ..conventional import conventional_design
-    import hydrojax as hj
     scen = _scenarios(cfg)
     fid = task_fidelity(cfg, REFERENCES)
-    p = hj.paper_design()
+    p = paper_design()
     own = {k: (CATEGORICAL[k][0] if k in CATEGORICAL else float(p.get(k))) for k in cfg.varied}   # its own inputs
     paper = _simulate_rows(cfg, [p], ["paper"], ["paper"], [own], scen, fid)
     conv = _simulate_rows(cfg, [conventional_design()], ["conventional"], ["conventional"], [{}], scen, fid)
@@ -226,14 +222,12 @@ def task_rows(spec: str, task, designs_override=None) -> list[dict]:
 
     JAX's x64 mode is set from the config's dtype for the task: float64 needs it (without it JAX silently truncates
     to float32), and a float32 run gives the same numbers whatever the calling process chose."""
-    import jax
     use_host_devices()      # in a Dask worker: the count its HYDROJAX_HOST_DEVICES asks for, if JAX has not started
     with jax.enable_x64(json.loads(spec)["dtype"] == "float64"):
         return _task_rows(spec, task, designs_override)
 
 
 def _task_rows(spec, task, designs_override):
-    from ..design import check_rules
     cfg, scenarios = _context(spec)
     if task == REFERENCES:
         return reference_rows(cfg)
@@ -275,8 +269,6 @@ def _task_rows(spec, task, designs_override):
 def _tune(cfg, designs, valid):
     """Each valid design's own gains from the sweep's tune config (all tuned at once, vmapped); the rows record
     them as ``tune.<path>`` with the losses before and after."""
-    from ..tune.config import load_config as load_tune
-    from ..tune.run import tune_designs
     tcfg = load_tune(cfg.tune)
     df = tune_designs(tcfg, [designs[j] for j in valid])
     paths = list(tcfg.box.paths)
@@ -312,7 +304,6 @@ def rerun_tasks(cfg: SweepConfig, out_dir: str) -> list:
     """A screen sweep's re-run tasks from its written selection ([] before it exists): ``(RERUN, k, indices, shape)``,
     the selection in equal groups of at most ``run.chunk``, each padded to the one ``shape`` (a single compile per
     scenario, no more padding than a group needs: the chunk shape was compiled for the other model)."""
-    from ..fileio import read_json
     sel = read_json(os.path.join(out_dir, SELECTION)) if cfg.fidelity == "screen" else None
     index = [int(i) for i in sel["index"]] if isinstance(sel, dict) else []
     if not index:
@@ -324,7 +315,6 @@ def rerun_tasks(cfg: SweepConfig, out_dir: str) -> list:
 
 def feasible(cfg: SweepConfig, df: pd.DataFrame) -> np.ndarray:
     """Rows that may be on the front: designs of status ok meeting every constraint (a missing or NaN value fails)."""
-    from .report import constraint_ok
     ok = (df["kind"] == "design").to_numpy() & (df["status"] == "ok").to_numpy()
     for c in cfg.constraints:
         ok &= constraint_ok(df, c)
@@ -339,7 +329,6 @@ def _select_screen(cfg: SweepConfig, out_dir: str):
     """Write a screen sweep's selection (once every chunk is in): the quasi-static front of the config's objectives
     and constraints and the ``run.screen_neighbours`` feasible designs nearest to being on it
     (``pareto.screen_selection``)."""
-    from .pareto import non_dominated, screen_selection
     df = assemble(out_dir, cfg)
     senses = [o["sense"] for o in cfg.objectives]
     feas = feasible(cfg, df)

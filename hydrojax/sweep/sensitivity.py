@@ -59,7 +59,7 @@ def count(cfg) -> int:
 
 @functools.lru_cache(maxsize=2)
 def _unit(kind, n, k, levels, seed):
-    from SALib.sample import morris, sobol
+    from SALib.sample import morris, sobol  # heavy: SALib only for a sensitivity sweep
     p = _problem(k)
     u = (morris.sample(p, n, num_levels=levels, seed=seed) if kind == "morris"
          else sobol.sample(p, n, calc_second_order=False, seed=seed))
@@ -106,7 +106,7 @@ def _morris(x, y, size, resamples, confidence, seed) -> dict:
     step instead, which is the position change of a range but not of a listed value (a two-valued choice moves a
     whole range on a step of 2/3); its statistics otherwise (sigma with ddof 1, mu*'s interval from the normal
     quantile times the bootstrap spread of the resampled mean)."""
-    from scipy.stats import norm
+    from scipy.stats import norm  # heavy: scipy.stats only for mu*'s interval
     dx, dy = np.diff(x.reshape(-1, size, x.shape[1]), axis=1), np.diff(y.reshape(-1, size), axis=1)
     moved = np.argmax(np.abs(dx), axis=2)                              # one factor per step
     step = np.take_along_axis(dx, moved[..., None], axis=2)[..., 0]
@@ -138,7 +138,7 @@ def analyze(cfg, results: pd.DataFrame, metrics=None, resamples=None) -> pd.Data
     ``design`` rows, by ``design_id``), one row per metric and factor, ranked by ST (sobol) or mu* (morris)
     within each metric. Columns :data:`SOBOL_COLUMNS` or :data:`MORRIS_COLUMNS`; ``used`` / ``total`` count the
     blocks or trajectories with a value for every design."""
-    from SALib.analyze import sobol
+    from SALib.analyze import sobol  # heavy: SALib only for a sensitivity sweep
     metrics = metrics or cfg.analysis_metrics or [o["metric"] for o in cfg.objectives]
     names, n, size = factors(cfg), count(cfg), block(cfg)
     designs = results[results["kind"] == "design"]

@@ -5,7 +5,11 @@ import os
 
 import numpy as np
 
+from .. import optimal as op
+from ..conventional import conventional_design
+from ..design import Design, paper_design
 from ..fileio import pyplot, save_figure, write_marker
+from ..simulate import simulate
 from .config import variations
 from .runner import _scenarios, build_design
 
@@ -13,10 +17,8 @@ __all__ = ["show_design"]
 
 
 def _design(cfg, design_id):
-    import hydrojax as hj
-    from ..conventional import conventional_design
     if design_id == "paper":
-        return hj.paper_design()
+        return paper_design()
     if design_id == "conventional":
         return conventional_design()
     n = cfg.count()
@@ -29,10 +31,8 @@ def _design(cfg, design_id):
 def _optimal(cfg, scenario, design):
     """The DP bound's trajectory on a cycle (stage starts: time, oil fraction, engine power) where the sweep asks
     for it (scenarios.optimal) and the design is a hybrid; else None."""
-    from ..design import Design
     if not (getattr(cfg, "optimal", False) and scenario.kind == "cycle" and isinstance(design, Design)):
         return None
-    from .. import optimal as op
     r = op.bound(scenario, [design], keep_path=True, replay=False)
     path, tables = r["path"], r["tables"]
     k = int(round(scenario.duration_s / op.Settings().dt))
@@ -42,14 +42,12 @@ def _optimal(cfg, scenario, design):
 
 def show_design(cfg, design_id: str, out_dir: str) -> list[str]:
     plt = pyplot()
-
-    import hydrojax as hj
     design = _design(cfg, design_id)
     os.makedirs(out_dir, exist_ok=True)
     write_marker(out_dir, "hydrojax.sweep show")
     files = []
     for name, sc in _scenarios(cfg):
-        m, h = hj.simulate(sc, design, dt=cfg.dt, log_every=0.1)
+        m, h = simulate(sc, design, dt=cfg.dt, log_every=0.1)
         t = h["time_s"]
         dp = _optimal(cfg, sc, design)
         fig, ax = plt.subplots(2, 2, figsize=(13, 8), sharex=True)

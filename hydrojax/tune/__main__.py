@@ -17,7 +17,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+import jax
+
+from ..design import check_rules
 from ..devices import use_host_devices
+from ..fileio import check_output, check_writable, output_entries, run_cli
+from . import run                  # run.run_tuning looked up when called (a test replaces it)
+from .config import ConfigError, build_designs, load_config, start_gains
 
 
 def _fail(msg: str) -> int:
@@ -26,7 +33,6 @@ def _fail(msg: str) -> int:
 
 
 def main(argv=None) -> int:
-    from ..fileio import run_cli
     use_host_devices()            # split each batch over the CPU cores (before JAX starts)
     return run_cli("hydrojax.tune", _main, sys.argv[1:] if argv is None else argv)
 
@@ -40,8 +46,6 @@ def _main(argv) -> int:
     ap.add_argument("--cache", help="JAX persistent compilation cache folder (default: none)")
     ap.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
     args = ap.parse_args(argv)
-    from ..design import check_rules
-    from .config import ConfigError, build_designs, load_config, start_gains
     try:
         cfg = load_config(args.config)
         designs = build_designs(cfg)
@@ -52,19 +56,16 @@ def _main(argv) -> int:
     except ConfigError as e:
         return _fail(str(e))
     out = args.out or os.path.join("reports", "tune", cfg.name)
-    from ..fileio import check_output, check_writable, output_entries
     check_output(out, "replace")        # before any tuning: never a folder hydrojax did not write
     if output_entries(out) and not args.force:
         return _fail(f"output folder {out!r} exists and is not empty: pass --force to replace it")
     check_writable(os.path.dirname(os.path.abspath(out)))      # the report is staged beside it
     if args.cache:
-        import jax
         os.makedirs(args.cache, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", args.cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     try:
-        from .run import run_tuning
-        files = run_tuning(cfg, designs, gains0, out, log=None if args.quiet else sys.stderr, force=args.force)
+        files = run.run_tuning(cfg, designs, gains0, out, log=None if args.quiet else sys.stderr, force=args.force)
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return 130

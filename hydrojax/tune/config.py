@@ -43,6 +43,7 @@ import numpy as np
 
 from ..configs import CATEGORICAL, ConfigError, divides_second, read_header  # one grammar for every config
 from ..configs import table as _table
+from ..design import from_values, parameters
 from .loss import TERMS, GainBox, LossSpec, Maneuvers, RunSpec, maneuver_grid
 from .optimize import OptimSpec
 
@@ -168,7 +169,6 @@ def _gains(cfg, table):
 
 def load_config(path: str) -> TuneConfig:
     """Read and validate a tuning config (no simulation, nothing written). Raises ConfigError."""
-    from ..design import parameters
     cfg, here, name, base = read_header(path, TOP_KEYS)
     table = parameters().set_index("path")
     base = {k: _check_value(k, v, table, "base") for k, v in base.items()}
@@ -280,7 +280,6 @@ def build_designs(cfg: TuneConfig) -> list:
     """The resolved designs (:func:`hydrojax.design.from_values`): the paper design of the base layout, loss set and
     chassis, the base overrides, then each design's values; derived defaults (yaw inertia, ...) follow their parents
     unless set explicitly (as sweep designs)."""
-    from ..design import from_values
     return [from_values({**cfg.base, **{k: v[i] for k, v in cfg.designs.items()}}) for i in range(cfg.n_designs)]
 
 

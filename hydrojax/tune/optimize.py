@@ -15,7 +15,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from scipy.stats import qmc
 
 from .loss import GainBox, LossSpec, Maneuvers, RunSpec, make_functions
 
@@ -192,6 +191,7 @@ class Tuner:
         rng = np.random.default_rng(self.opt.seed)
         n_d, n_p = gains0.shape
         t0 = time.perf_counter()
+        from scipy.stats import qmc  # heavy: scipy.stats only for a screen (importing hydrojax.tune stays without it)
         lhs = qmc.LatinHypercube(d=n_p, rng=rng).random(n)
         cands, losses = [gains0], []
         for i in range(n + 1):

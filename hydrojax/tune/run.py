@@ -2,8 +2,10 @@
 and memory, write the report. :func:`tune_designs` is the library entry a sweep can call per chunk of designs."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import shutil
 import sys
 import time
 
@@ -12,8 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from .. import fmvss126 as fm
+from ..design import stack_designs
 from ..fileio import OutputError, check_output, output_entries, stage_folder, swap_in, versions, write_atomic
-from .config import TuneConfig
+from ..handling import identify, with_reference
+from .config import TuneConfig, start_gains
 from .loss import Maneuvers, make_functions
 from .optimize import Tuner
 from . import report as rp
@@ -25,7 +30,6 @@ def _references(cfg: TuneConfig, designs, log):
     """Each design's A (deg) and, with ``identify``, its identified K_us written into ``vsc.k_us``."""
     if not cfg.identify:
         return designs, np.full(len(designs), cfg.run.reference_deg), None
-    from ..handling import identify, with_reference
     t0 = time.perf_counter()
     ident = identify(designs, dt=cfg.run.dt)
     if not np.all(np.isfinite(ident["a_ref_deg"])):
@@ -42,8 +46,6 @@ def _references(cfg: TuneConfig, designs, log):
 def tune_designs(cfg: TuneConfig, designs, log=None) -> pd.DataFrame:
     """Tune every design of ``designs`` (resolved Designs) on ``cfg``'s maneuvers at once; one row per design with
     its tuned gains (the columns are the tuned paths) and losses. For a sweep's per-design tuning option."""
-    from ..design import stack_designs
-    from .config import start_gains
     designs, a_ref, _ = _references(cfg, list(designs), log)
     tuner = Tuner(cfg.box, cfg.run, cfg.loss, cfg.optimizer)
     res = tuner.tune(stack_designs(designs), a_ref, cfg.maneuvers, start_gains(cfg, designs), log=log)
@@ -71,8 +73,6 @@ def measure_costs(tuner: Tuner, gains, designs, a_ref, maneuvers: Maneuvers, rep
 
 def gradient_memory(cfg: TuneConfig, design, a_ref_deg, after_cos_s, checkpoint):
     """XLA's compiled memory of one maneuver's gradient (bytes: temp, argument, output) at a maneuver length."""
-    import dataclasses
-    from ..design import stack_designs
     run = dataclasses.replace(cfg.run, after_cos_s=float(after_cos_s), checkpoint=bool(checkpoint))
     dtype = jnp.dtype(run.dtype)
     _, grad = make_functions(cfg.box, run, cfg.loss)
@@ -91,8 +91,6 @@ def gradient_check(cfg: TuneConfig, design, a_ref_deg, amplitude_deg=120.0, mu_r
                    rel_step=1e-4):
     """Reverse-mode gradient of one full sine-with-dwell run's loss w.r.t. the tuned gains against central finite
     differences, in float64. Returns a dict with both and the worst relative error."""
-    import dataclasses
-    from ..design import stack_designs
     with jax.enable_x64(True):
         run = dataclasses.replace(cfg.run, dtype="float64")
         tuner = Tuner(cfg.box, run, cfg.loss, cfg.optimizer)
@@ -137,7 +135,6 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
     """The whole report command; returns the files written under ``out``. The report is written into a folder
     beside ``out`` and swapped in when complete, so a failure (a full disk, an interrupt) keeps the old one; an
     existing non-empty ``out`` needs ``force`` and must be hydrojax output (``fileio.check_output``)."""
-    import shutil
     check_output(out, "replace")
     if output_entries(out) and not force:
         raise OutputError(f"output folder {out!r} exists and is not empty: pass --force to replace it")
@@ -155,7 +152,6 @@ def run_tuning(cfg: TuneConfig, designs, gains0, out, log=sys.stderr, force=Fals
 
 
 def _run_tuning(cfg, designs, gains0, out, log, staged) -> list[str]:
-    from ..design import stack_designs
     t_all = time.perf_counter()
     timings = {}
     designs, a_ref, ident = _references(cfg, designs, log)
@@ -390,7 +386,6 @@ def _responses(out, cfg, man, histories, wide) -> str:
     get = lambda which, key: np.array([histories[(which, tu)][key][d, j] for _, tu, j, _, d in picks])
     before = {k: get("default", k) for k in ("yaw_rate", "yaw_ref")}
     after = {k: get("tuned", k) for k in ("yaw_rate", "yaw_ref")}
-    from .. import fmvss126 as fm
     rp.write_responses(os.path.join(out, "responses.png"), t, before, after, [p[3] for p in picks],
                        cfg.run.lead_s + fm.T_COS)
     return "responses.png"
