@@ -131,7 +131,7 @@ def trace_errors(band_lo, band_hi, speed_at_trace_times, dt_trace_s=1.0):
 
 
 def trace_band_at_steps(trace, trace_dt: float, dt: float, n_steps: int, tol_mps=TRACE_TOLERANCE_MPS,
-                        window_s: float = TRACE_WINDOW_S):
+                        window_s: float = TRACE_WINDOW_S, n_valid=None):
     """The EPA band at every step's end, ``(n_steps, 2)`` [lower, upper] at t = (k+1) dt, k = 0 .. n_steps-1: the
     lowest / highest point of ``trace`` (samples from t = 0 at ``trace_dt``, linear between them, clamped beyond its
     ends like the driver's reference) within ``t +- window_s``, minus / plus ``tol_mps``.
@@ -142,6 +142,8 @@ def trace_band_at_steps(trace, trace_dt: float, dt: float, n_steps: int, tol_mps
     sliding maximum (minimum) over the trace padded with its end values (trace_dt >= 2w: at most one sample, masked
     when none). jnp, once per run (outside the step loop), O(n_steps) and in the trace's dtype; ``trace_dt``, ``dt``,
     ``n_steps`` and ``window_s`` are static, the trace's values traced (no recompile per cycle of one length).
+    ``n_valid``: how many samples are the trace (a traced count) when ``trace`` is padded with its last value to a
+    program's shape, so the band is the unpadded trace's (default: all of them).
     """
     trace = jnp.asarray(trace)
     dtype = trace.dtype
@@ -155,10 +157,11 @@ def trace_band_at_steps(trace, trace_dt: float, dt: float, n_steps: int, tol_mps
     run_min = lax.reduce_window(padded, big, lax.min, (w,), (1,), "VALID")
     t = (jnp.arange(n_steps, dtype=dtype) + 1.0) * jnp.asarray(dt, dtype)
     ends = jnp.stack([t - window_s, t + window_s]) / jnp.asarray(trace_dt, dtype)    # (2, n_steps), in samples
-    s = jnp.clip(ends, 0.0, n - 1.0)
-    i = jnp.clip(jnp.floor(s), 0, max(n - 2, 0)).astype(jnp.int32)
+    last_i = n - 1 if n_valid is None else n_valid - 1                # the trace's last sample
+    s = jnp.clip(ends, 0.0, jnp.asarray(last_i, dtype))
+    i = jnp.clip(jnp.floor(s), 0, jnp.maximum(jnp.asarray(last_i, dtype) - 1.0, 0.0)).astype(jnp.int32)
     f = s - i
-    at_ends = trace[i] * (1.0 - f) + trace[jnp.minimum(i + 1, n - 1)] * f              # trace at t - w, t + w
+    at_ends = trace[i] * (1.0 - f) + trace[jnp.minimum(i + 1, last_i)] * f             # trace at t - w, t + w
     # Rounding may take in or leave out a sample on the window's edge (its value is then the end's, to rounding);
     # it cannot make the count exceed 2W (W = 1 only for trace_dt in [w, 2w); at trace_dt = w the two ends cannot
     # both round outward across a sample, rounding being monotonic). A W one too large (2w/trace_dt within rounding

@@ -12,8 +12,11 @@ Any :class:`hydrojax.models.Model` runs here (the hybrid and the conventional ba
 picks it from the design's type unless ``model=`` is given): nothing below asks which. The metrics are computed
 beside their criteria (:mod:`hydrojax.metrics`, :mod:`hydrojax.fmvss126`) from the typed :class:`Trajectory`.
 
-Designs are ``vmap``-ped; the program is compiled once per model, scenario shape, batch size, dt, logging and dtype
-(``jax.jit`` caches it): changing a value never recompiles (``TRACE_COUNT`` counts traces, for tests).
+Designs are ``vmap``-ped; the program is compiled once per model, scenario kind (its static fields), batch size, dt,
+logging and dtype (``jax.jit`` caches it): changing a value never recompiles (``TRACE_COUNT`` counts traces, for
+tests). Nor does changing a cycle or its length within a span of :data:`SHAPE_QUANTUM` blocks: a run's block count
+and traces are padded to that quantum and the padding skipped (:func:`_padded`, :class:`RunSizes`), so a 60 s and a
+400 s excerpt, or UDDS and HWFET, are one program (the compile, 10-50 s on a CPU, is most of a short run's cost).
 """
 from __future__ import annotations
 
@@ -74,15 +77,23 @@ class Trajectory:
 
 # ------------------------------------------------------------------------------------------ one design's run
 
-def _trace_at(values, t, step):
-    """The uniformly sampled ``values`` (a trace from t = 0 at ``step``) at ``t``, linear, clamped at the ends."""
-    return interp(RegularTable(values=values, origin=(0.0,), step=(step,)), t)
+def _trace_at(values, t, step, n=None):
+    """The uniformly sampled ``values`` (a trace from t = 0 at ``step``) at ``t``, linear, clamped at the ends.
+    ``n``: how many of ``values`` are the trace (a traced count; the rest is padding, never read), default all; the
+    clamp and the weights are :func:`hydrojax.tables.interp`'s, so a padded trace reads exactly as its own."""
+    if n is None:
+        return interp(RegularTable(values=values, origin=(0.0,), step=(step,)), t)
+    s = jnp.clip(t / step, 0.0, (n - 1).astype(t.dtype))
+    i = jnp.clip(jnp.floor(s), 0.0, (n - 2).astype(t.dtype)).astype(jnp.int32)
+    f = s - i
+    return (1.0 - f) * values[i] + f * values[i + 1]
 
 
-def step_inputs(scenario: Scenario, design, dt, dtype):
+def step_inputs(scenario: Scenario, design, dt, dtype, sizes=None):
     """``k -> TruckInputs``: what ``scenario`` prescribes at step ``k`` for one design (per-design leaves scalars).
     Traces are read at the step's end, the handwheel at mid-step (second order); maneuver speed traces are relative
-    to the entry speed; 'hold' maneuvers freeze the pedal from the steer on (SPEC §5 interpretation)."""
+    to the entry speed; 'hold' maneuvers freeze the pedal from the steer on (SPEC §5 interpretation). ``sizes``: the
+    :class:`RunSizes` of a padded scenario (None: its arrays are the traces)."""
     sc = scenario
     maneuver = sc.kind == "maneuver"
     v_scale = jnp.asarray(sc.v0, dtype) if maneuver else jnp.asarray(1.0, dtype)
@@ -91,26 +102,28 @@ def step_inputs(scenario: Scenario, design, dt, dtype):
     use_pedal = jnp.asarray(sc.use_pedal, dtype)
     zero = jnp.zeros((), dtype)
     steering_ratio = design.vehicle.chassis.steering_ratio
+    n_trace, n_steer = (None, None) if sizes is None else (sizes.trace, sizes.steer)
 
     def inputs(k):
         t_end = (k + 1).astype(dtype) * dt
         t_mid = (k.astype(dtype) + 0.5) * dt
-        steer = sc.steer_amplitude * _trace_at(sc.steer_profile, t_mid, sc.steer_dt) / steering_ratio
-        return TruckInputs(v_ref=v_scale * _trace_at(sc.trace, t_end, sc.trace_dt),
-                           v_ref_ahead=v_scale * _trace_at(sc.trace, t_end + preview, sc.trace_dt),
+        steer = sc.steer_amplitude * _trace_at(sc.steer_profile, t_mid, sc.steer_dt, n_steer) / steering_ratio
+        return TruckInputs(v_ref=v_scale * _trace_at(sc.trace, t_end, sc.trace_dt, n_trace),
+                           v_ref_ahead=v_scale * _trace_at(sc.trace, t_end + preview, sc.trace_dt, n_trace),
                            pedal=sc.pedal, use_pedal=use_pedal, steer=steer + zero,
                            freeze_pedal=jnp.where(t_mid >= freeze_from, 1.0, 0.0).astype(dtype))
     return inputs
 
 
-def _monitors(model: Model, pp, scen: Scenario, start: Summary, dt, dtype, n_steps):
+def _monitors(model: Model, pp, scen: Scenario, start: Summary, dt, dtype, n_steps, n_trace=None):
     """``(initial, step)`` of the run's monitors: the run monitor (on cycles with the EPA trace rule, against the band
-    at every step's end) and, on maneuvers, the FMVSS 126 one."""
+    at every step's end; ``n_trace`` the trace's own samples in a padded one) and, on maneuvers, the FMVSS 126
+    one."""
     targets = jnp.asarray(scen.targets_mps if scen.targets_mps else (0.0,), dtype)
     maneuver = scen.kind == "maneuver"
     cycle = scen.kind == "cycle"
-    band = (mx.trace_band_at_steps(jnp.asarray(scen.trace, dtype), scen.trace_dt, dt, n_steps) if cycle
-            else None)                                                                     # (n_steps, 2)
+    band = (mx.trace_band_at_steps(jnp.asarray(scen.trace, dtype), scen.trace_dt, dt, n_steps, n_valid=n_trace)
+            if cycle else None)                                                                     # (n_steps, 2)
     times = fm.maneuver_times(scen.steer_start_s, scen.steer_amplitude, dtype) if maneuver else None
     initial = (mx.monitor_init(targets, start.p_acc, start.oil_fraction, scen.v0, dtype),
                fm.maneuver_init(dtype) if maneuver else None)
@@ -155,8 +168,11 @@ def _step_shapes(model: Model, pp, s, x, dt, groups):
     return _STEP_SHAPES[key]
 
 
-def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_blocks, checkpoint):
-    """The nested scan: ``((end state, totals, monitors), logs at each block's end)``."""
+def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_blocks, checkpoint, n_active=None):
+    """The nested scan: ``((end state, totals, monitors), logs at each block's end)``. With ``n_active`` (a traced
+    count, the same for every design) only the first ``n_active`` of the ``n_blocks`` blocks run: the rest are
+    skipped by a ``lax.cond`` on the unbatched block index (no work; zero logs), so runs of any length up to
+    ``n_blocks`` share one program."""
     mons0, monitor_step = monitors
     en_struct, log_struct = _step_shapes(model, pp, s0, jax.eval_shape(inputs, jnp.int32(0)), dt, groups)
     ref = jax.tree_util.tree_leaves(s0)[0]
@@ -170,16 +186,21 @@ def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_
         sums = jax.tree_util.tree_map(jnp.add, sums, en)
         return (s_new, k + 1, sums, mons, log), None
 
-    def outer(carry, _):
+    def block(carry):
         s, k, totals, mons = carry
         (s, k, sums, mons, log), _ = lax.scan(inner, (s, k, zeros(en_struct), mons, zeros(log_struct)), None,
                                               length=block_steps)
         return (s, k, jax.tree_util.tree_map(jnp.add, totals, sums), mons), log
 
+    def outer(carry, b):
+        if n_active is None:
+            return block(carry)
+        return lax.cond(b < n_active, block, lambda c: (c, zeros(log_struct)), carry)
+
     if checkpoint:          # reverse mode keeps one carry per block and recomputes the block's steps
         outer = jax.checkpoint(outer)
-    (s_end, _, totals, mons), logs = lax.scan(outer, (s0, jnp.int32(0), zeros(en_struct), mons0), None,
-                                              length=n_blocks)
+    (s_end, _, totals, mons), logs = lax.scan(outer, (s0, jnp.int32(0), zeros(en_struct), mons0),
+                                              jnp.arange(n_blocks, dtype=jnp.int32))
     return (s_end, totals, mons), logs
 
 
@@ -191,8 +212,10 @@ def at_test_load(design, scenario: Scenario):
     return design.replace(vehicle=veh.at_maneuver_mass(design.vehicle))
 
 
-def _run_one(model: Model, design, scen: Scenario, *, dt, block_steps, n_blocks, dtype, checkpoint=False):
-    """One design's run of ``scen`` (its per-design leaves scalars): ``(Trajectory, logs)``."""
+def _run_one(model: Model, design, scen: Scenario, *, dt, block_steps, n_blocks, dtype, checkpoint=False,
+             sizes=None):
+    """One design's run of ``scen`` (its per-design leaves scalars): ``(Trajectory, logs)``; ``sizes``: the
+    :class:`RunSizes` of a padded scenario (:func:`_padded`), None for one run at its own shape."""
     groups = scen.groups
     design = at_test_load(design, scen)
     pp = model.prepare(design, groups)
@@ -200,10 +223,11 @@ def _run_one(model: Model, design, scen: Scenario, *, dt, block_steps, n_blocks,
     s0 = model.initial_state(pp, groups, soc0, scen.v0, dtype)
     stored_start = model.stored_energy(pp, s0, groups)
     start = model.summary(pp, s0)
-    monitors = _monitors(model, pp, scen, start, dt, dtype, block_steps * n_blocks)
-    (s_end, totals, (mon, man)), logs = _scan(model, pp, s0, step_inputs(scen, design, dt, dtype), monitors, groups,
-                                              dt=dt, block_steps=block_steps, n_blocks=n_blocks,
-                                              checkpoint=checkpoint)
+    monitors = _monitors(model, pp, scen, start, dt, dtype, block_steps * n_blocks,
+                         None if sizes is None else sizes.trace)
+    (s_end, totals, (mon, man)), logs = _scan(model, pp, s0, step_inputs(scen, design, dt, dtype, sizes), monitors,
+                                              groups, dt=dt, block_steps=block_steps, n_blocks=n_blocks,
+                                              checkpoint=checkpoint, n_active=None if sizes is None else sizes.blocks)
     stored_end = model.stored_energy(pp, s_end, groups)
     end = model.summary(pp, s_end)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((s_end, totals))]))
@@ -279,17 +303,56 @@ def _scenario_leaves(scenario: Scenario, dtype, n=None, pad=0, sharding=None) ->
                             steer_profile=jnp.asarray(scenario.steer_profile, dtype), **leaves)
 
 
+SHAPE_QUANTUM = 512     # blocks and trace samples per program: a multiple of this (a 1 s block: 512 s of a cycle)
+# How far past a run's end its trace is read: the driver's preview (driver.preview_s, at most 3 s by its range) and
+# the EPA band's +-1 s window (metrics.TRACE_WINDOW_S), with a second to spare; samples beyond are never read.
+READ_AHEAD_S = 3.0 + mx.TRACE_WINDOW_S + 1.0
+
+
+@pytree_dataclass
+class RunSizes:
+    """The real extent of a padded scenario, traced (so runs of any length up to the program's share it)."""
+    blocks: jnp.ndarray = state("blocks that run (the rest are skipped)", "-")
+    trace: jnp.ndarray = state("samples of the speed trace (the rest repeat its last)", "-")
+    steer: jnp.ndarray = state("samples of the handwheel profile (the rest repeat its last)", "-")
+
+
+def _round_up(n: int) -> int:
+    return -(-n // SHAPE_QUANTUM) * SHAPE_QUANTUM
+
+
+def _pad_end(x, length):
+    return jnp.concatenate([x, jnp.repeat(x[-1:], length - x.shape[0], axis=0)]) if length > x.shape[0] else x
+
+
+def _padded(scen: Scenario, n_blocks: int) -> tuple[Scenario, RunSizes, int]:
+    """``scen`` at its program's shape: block count and traces rounded up to :data:`SHAPE_QUANTUM` (the speed trace
+    cut :data:`READ_AHEAD_S` past the run's end, then both padded with their last sample, which the clamped reads
+    never reach), the name, label and length (not used inside a run) blanked, so that every scenario of one kind, dt and dtype up to that length is one program. Returns the
+    scenario, its :class:`RunSizes` and the program's block count."""
+    blocks = _round_up(n_blocks)
+    read = min(scen.trace.shape[0], math.ceil((scen.duration_s + READ_AHEAD_S) / scen.trace_dt) + 1)
+    sizes = RunSizes(blocks=jnp.int32(n_blocks), trace=jnp.int32(read), steer=jnp.int32(scen.steer_profile.shape[0]))
+    scen = scen.replace(trace=_pad_end(scen.trace[:read], _round_up(read)),
+                        steer_profile=_pad_end(scen.steer_profile, _round_up(scen.steer_profile.shape[0])),
+                        name="", label="", duration_s=0.0)
+    return scen, sizes, blocks
+
+
 _COMPILED = {}
 
 
-def _compiled(model: Model, scen_shape, dt, block_steps, n_blocks, dtype):
-    key = (model, scen_shape, float(dt), block_steps, n_blocks, jnp.dtype(dtype).name)
+def _compiled(model: Model, scen: Scenario, dt, block_steps, n_blocks, dtype):
+    """The jitted batch run of ``model`` on scenarios shaped like ``scen`` (its tree, static fields included, and
+    its trace shapes)."""
+    key = (model, jax.tree_util.tree_structure(scen), scen.trace.shape, scen.steer_profile.shape, float(dt),
+           block_steps, n_blocks, jnp.dtype(dtype).name)
     if key not in _COMPILED:
-        def run(designs, scen):
+        def run(designs, scen, sizes):
             TRACE_COUNT["n"] += 1
             axes = scen.replace(trace=None, steer_profile=None, **{k: 0 for k in PER_DESIGN})
             one = lambda d, sc: _run_one(model, d, sc, dt=dt, block_steps=block_steps, n_blocks=n_blocks,
-                                         dtype=dtype)
+                                         dtype=dtype, sizes=sizes)
             return jax.vmap(one, in_axes=(0, axes))(designs, scen)
         _COMPILED[key] = jax.jit(run)
     return _COMPILED[key]
@@ -329,12 +392,10 @@ def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: flo
     n = batch_size(batch)
     batch, pad, sharding = shard_batch(cast_floats(batch, dtype), n)
     block_steps, n_blocks = step_count(scenario, dt, log_every)
-    scen = _scenario_leaves(scenario, dtype, n, pad, sharding)
-    fn = _compiled(model, (scenario.name, scenario.kind, scenario.duration_s, scen.trace.shape,
-                           scen.steer_profile.shape), dt, block_steps, n_blocks, dtype)
-    result, logs = fn(batch, scen)
+    scen, sizes, program_blocks = _padded(_scenario_leaves(scenario, dtype, n, pad, sharding), n_blocks)
+    result, logs = _compiled(model, scen, dt, block_steps, program_blocks, dtype)(batch, scen, sizes)
     result = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64)[:n], result)
-    logs = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], logs)
+    logs = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n, :n_blocks], logs)
     metrics = _metrics(model, scenario, result, dt)
     history = None
     if log_every is not None:

@@ -162,8 +162,9 @@ def test_sweep_writes_the_report_and_traces_each_scenario_once(clean_run):
     assert {"accumulator.volume", "power.p_threshold", "udds60.mpg_raw", "hwfet60.audit_residual_pct"} <= set(df.columns)
     sample = json.loads((out / "run.json").read_text())["sample"]
     assert sample["method"] == "lhs" and sample["dimensions"] == 1 and 0.0 < sample["discrepancy"] < 1.0
-    # 2 chunks of designs: one program per scenario for the chunk shape, plus the two reference runs
-    assert traces == 2 * 3
+    # 2 chunks of designs: one program for the chunk shape, plus the two reference runs (the paper design's shape
+    # and the conventional model); the two 60 s cycles share each (simulate pads a run to its program's shape)
+    assert traces == 3
     assert len(pd.read_csv(out / "pareto.csv")) >= 1
 
 
@@ -207,7 +208,7 @@ def test_a_diverging_design_is_marked_and_its_chunk_mates_are_unchanged(tmp_path
 
 
 @pytest.mark.slow
-def test_nan_that_passes_validation_is_diverged(tmp_path, cycles):
+def test_nan_that_passes_validation_is_diverged(tmp_path, cycles, monkeypatch):
     """A design whose simulation produces NaN (rules cannot see it) gets status 'diverged'."""
     import jax.numpy as jnp
     c = load_config(write_cfg(tmp_path, cycles))
@@ -215,13 +216,9 @@ def test_nan_that_passes_validation_is_diverged(tmp_path, cycles):
     def poison(i, d):   # a NaN pedal gain only shows up in the simulation
         return d.replace(**{"driver.kp": jnp.nan}) if i == 2 else d
 
-    from hydrojax import design as dz
-    orig = dz.check_rules
-    try:
-        dz.check_rules = lambda ds, **k: [[] for _ in ds]
-        df, _ = run_sweep(c, str(tmp_path / "out"), progress=None, designs_override=poison)
-    finally:
-        dz.check_rules = orig
+    from hydrojax.sweep import runner
+    monkeypatch.setattr(runner, "check_rules", lambda ds, **k: [[] for _ in ds])      # the runner's own lookup
+    df, _ = run_sweep(c, str(tmp_path / "out"), progress=None, designs_override=poison)
     assert df[df.design_id == "d00002"].status.iloc[0] == "diverged"
     assert (df[df.design_id != "d00002"].status == "ok").all()
 
@@ -338,9 +335,9 @@ def test_a_quasi_static_sweep_runs_its_cycles_on_that_model(tmp_path, cycles, cl
     assert HOST_S_PER_DESIGN > 0 and quick > 1.5 * rate(capsys.readouterr().out)
     before = TRACE_COUNT["n"]
     assert main([cfg, "--out", str(tmp_path / "qs")]) == 0
-    # two cycles x (the chunk shape, the paper reference) on the quasi-static model; the conventional reference
-    # runs the dynamic model, compiled already by clean_run
-    assert TRACE_COUNT["n"] - before == 4
+    # the chunk shape and the paper reference on the quasi-static model, each serving both cycles; the conventional
+    # reference runs the dynamic model, compiled already by clean_run
+    assert TRACE_COUNT["n"] - before == 2
     df = pd.read_csv(tmp_path / "qs" / "results.csv")
     dyn = pd.read_csv(os.path.join(clean_run[1], "results.csv"))
     assert (df.status == "ok").all() and list(df.design_id) == list(dyn.design_id)
