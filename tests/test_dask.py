@@ -91,7 +91,16 @@ def _cli(cfg, out, cache, devices=None):
 
 
 @pytest.fixture(scope="module")
-def dask_run(setup, cluster):
+def local1(setup):
+    """The workers' layout (one device, the whole chunk on it) in one local process, run first: it compiles the
+    programs once into the sweep's cache, which the two workers then read instead of both compiling them."""
+    cfg, d, cache = setup
+    _cli(cfg, d / "local1", cache, devices=1)
+    return d / "local1"
+
+
+@pytest.fixture(scope="module")
+def dask_run(setup, local1, cluster):
     cfg, d, cache = setup
     cl, client = cluster
     assert main([cfg, "--scheduler", cl.scheduler_address, "--out", str(d / "dask"), "--cache", cache]) == 0
@@ -99,7 +108,7 @@ def dask_run(setup, cluster):
 
 
 @pytest.mark.slow
-def test_same_results_as_the_local_executor(setup, dask_run):
+def test_same_results_as_the_local_executor(setup, local1, dask_run):
     cfg, d, cache = setup
     out, _ = dask_run
     run = json.loads((out / "run.json").read_text())
@@ -107,9 +116,8 @@ def test_same_results_as_the_local_executor(setup, dask_run):
     assert run["scheduler"].startswith("tcp://127.0.0.1:")
     dask_text = (out / "results.csv").read_text()
     # the workers' layout (one device, the whole chunk on it) in one local process: the same bytes
-    _cli(cfg, d / "local1", cache, devices=1)
-    assert (d / "local1" / "results.csv").read_text() == dask_text
-    assert json.loads((d / "local1" / "run.json").read_text())["executor"] == "local"
+    assert (local1 / "results.csv").read_text() == dask_text
+    assert json.loads((local1 / "run.json").read_text())["executor"] == "local"
     # the default local run shards each chunk over this machine's devices: another per-device batch, so XLA's
     # rounding differs; rtol 1e-6, with atol 1e-6 of the column's largest value for the residual columns (the
     # audit mismatch, 1e-3 of its terms) whose own relative error is not meaningful
