@@ -17,6 +17,9 @@ from hydrojax.units import MPH
 DT = 0.01
 TOL = TRACE_TOLERANCE_MPS
 TRACES = {"n": 0}
+# the band as one compiled program per (trace_dt, dt, n_steps), as the scan uses it (op by op, each of its few dozen
+# operations would compile on its own: most of these tests' time)
+band_at_steps = jax.jit(trace_band_at_steps, static_argnums=(1, 2, 3))
 
 
 @functools.partial(jax.jit, static_argnames=("trace_dt", "dt"))
@@ -150,7 +153,7 @@ def test_sub_second_excursions_are_seen_that_1_hz_samples_miss():
 
 def test_band_takes_the_extremes_within_one_second_around_a_step_in_the_trace():
     trace = np.where(np.arange(21) < 6, 0.0, 10.0)             # 0 up to t = 5 s, a 1 s ramp, 10 from t = 6 s
-    band = np.asarray(trace_band_at_steps(jnp.asarray(trace), 1.0, DT, 2000))
+    band = np.asarray(band_at_steps(jnp.asarray(trace), 1.0, DT, 2000))
     t = (np.arange(2000) + 1) * DT
     at = lambda s: int(round(s / DT)) - 1                      # noqa: E731 (step index ending at t = s)
     assert band[at(6.0), 0] == pytest.approx(-TOL)             # t - 1 = 5: the old speed is still in the window
@@ -174,7 +177,7 @@ def test_band_matches_a_brute_force_window_and_the_per_second_band(trace_dt, dt)
     rng = np.random.default_rng(3)
     samples = np.abs(np.cumsum(rng.normal(0.0, 2.0, 60)))
     n = int(round(0.9 * (samples.size - 1) * trace_dt / dt))
-    band = np.asarray(trace_band_at_steps(jnp.asarray(samples), trace_dt, dt, n))
+    band = np.asarray(band_at_steps(jnp.asarray(samples), trace_dt, dt, n))
     g = np.arange(samples.size) * trace_dt
     t = (np.arange(n) + 1) * dt
     for k in range(0, n, 7):
@@ -201,7 +204,7 @@ def test_monitor_matches_the_plain_rule_batched_in_both_precisions_without_recom
     ref = np.interp(t, np.arange(31.0), trace)
     speeds = np.stack([ref + np.cumsum(rng.normal(0.0, 0.08, n)) for _ in range(3)])      # wandering off the trace
     pedals = np.stack([np.clip(rng.normal(0.6, 0.5, n), -1.0, 1.0) for _ in range(3)])
-    band = np.asarray(trace_band_at_steps(jnp.asarray(trace), 1.0, DT, n))
+    band = np.asarray(band_at_steps(jnp.asarray(trace), 1.0, DT, n))
     for dtype, tol in ((jnp.float64, 1e-12), (jnp.float32, 1e-5)):
         batched = jax.vmap(lambda v, p: _monitor(jnp.asarray(trace, dtype), v, p))(
             jnp.asarray(speeds, dtype), jnp.asarray(pedals, dtype))
@@ -247,7 +250,7 @@ def test_a_short_harsh_cycle_reports_the_rule_from_the_in_scan_monitor(tmp_path)
     m, h = hj.simulate(sc, hj.paper_design(), log_every=DT, dtype=jnp.float64)
     speed, pedal = h["speed"][0], h["pedal"][0]
     assert speed.size == 4000
-    band = np.asarray(trace_band_at_steps(jnp.asarray(sc.trace), sc.trace_dt, DT, speed.size))
+    band = np.asarray(band_at_steps(jnp.asarray(sc.trace), sc.trace_dt, DT, speed.size))
     want = _reference(speed, pedal, band[:, 0], band[:, 1], DT)
     _assert_same(m, want, 0, 1e-12)
     excused = (speed < band[:, 0]) & (pedal >= FULL_POWER_PEDAL)

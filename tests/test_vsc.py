@@ -230,10 +230,11 @@ def test_left_and_right_mirror_with_vsc():
 
 @pytest.mark.slow
 def test_metrics_converge_in_dt():
-    """SPEC §8: halving dt (and a 4x smaller reference) moves yaw-rate ratios < 1 point, displacement < 2 %."""
+    """SPEC §8: halving dt (and a 4x smaller reference) moves yaw-rate ratios < 1 point, displacement < 2 %. Logged
+    at 10 ms like this file's other maneuvers, so the 10 ms run is their program (the logs are not read)."""
     d = hj.paper_design()
     sc = sine_with_dwell(3.5 * A_REF, 1.0, reference_deg=A_REF, after_cos_s=2.0)
-    res = {dt: hj.simulate(sc, [d], dt=dt)[0] for dt in (0.01, 0.005, 0.0025)}
+    res = {dt: hj.simulate(sc, [d], dt=dt, log_every=0.01)[0] for dt in (0.01, 0.005, 0.0025)}
     ref = res[0.0025]
     for dt in (0.01, 0.005):
         for key in ("yaw_ratio_1s", "yaw_ratio_175s"):
