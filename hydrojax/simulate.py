@@ -328,8 +328,9 @@ def _pad_end(x, length):
 def _padded(scen: Scenario, n_blocks: int) -> tuple[Scenario, RunSizes, int]:
     """``scen`` at its program's shape: block count and traces rounded up to :data:`SHAPE_QUANTUM` (the speed trace
     cut :data:`READ_AHEAD_S` past the run's end, then both padded with their last sample, which the clamped reads
-    never reach), the name, label and length (not used inside a run) blanked, so that every scenario of one kind, dt and dtype up to that length is one program. Returns the
-    scenario, its :class:`RunSizes` and the program's block count."""
+    never reach), the name, label and length (not used inside a run) blanked, so that every scenario of one kind,
+    dt and dtype up to that length is one program. Returns the scenario, its :class:`RunSizes` and the program's
+    block count."""
     blocks = _round_up(n_blocks)
     read = min(scen.trace.shape[0], math.ceil((scen.duration_s + READ_AHEAD_S) / scen.trace_dt) + 1)
     sizes = RunSizes(blocks=jnp.int32(n_blocks), trace=jnp.int32(read), steer=jnp.int32(scen.steer_profile.shape[0]))
