@@ -113,23 +113,19 @@ def sweep_study(config, n):
     return cfg, var, designs, heur, out, timing
 
 
+_DP_COLUMNS = ("mpg_dp", "mpg_label_dp", "fuel_kg_dp", "engine_starts_dp", "dp_feasible", "dp_lag_s",
+               "dp_hardware_limited_s")
+_HEURISTIC_COLUMNS = ("distance_m", "trace_s_excused", "mpg_raw", "fuel_kg_corrected", "engine_starts", "flags")
+
+
 def _gap_table(var, heur, dp):
     """Per design and cycle: the bound, the heuristic, the gap; and whether the heuristic run is valid."""
     df = pd.DataFrame(var)
     for c in CYCLES:
-        df[f"{c}.mpg_dp"] = dp[c]["mpg_dp"]
-        df[f"{c}.mpg_label_dp"] = dp[c]["mpg_label_dp"]
-        df[f"{c}.fuel_kg_dp"] = dp[c]["fuel_kg_dp"]
-        df[f"{c}.engine_starts_dp"] = dp[c]["engine_starts_dp"]
-        df[f"{c}.dp_feasible"] = dp[c]["dp_feasible"]
-        df[f"{c}.dp_lag_s"] = dp[c]["dp_lag_s"]
-        df[f"{c}.dp_hardware_limited_s"] = dp[c]["dp_hardware_limited_s"]
-        df[f"{c}.distance_m"] = heur[c]["distance_m"]
-        df[f"{c}.trace_s_excused"] = heur[c]["trace_s_excused"]
-        df[f"{c}.mpg_raw"] = heur[c]["mpg_raw"]
-        df[f"{c}.fuel_kg_corrected"] = heur[c]["fuel_kg_corrected"]
-        df[f"{c}.engine_starts"] = heur[c]["engine_starts"]
-        df[f"{c}.flags"] = heur[c]["flags"]
+        for k in _DP_COLUMNS:
+            df[f"{c}.{k}"] = dp[c][k]
+        for k in _HEURISTIC_COLUMNS:
+            df[f"{c}.{k}"] = heur[c][k]
     for m in ("mpg_raw", "mpg_dp", "mpg_label_dp"):
         df[f"combined.{m}"] = np.asarray(combined(df[f"udds.{m}"].to_numpy(), df[f"hwfet.{m}"].to_numpy()))
     df["valid"] = (df["udds.flags"] == 0) & (df["hwfet.flags"] == 0)
