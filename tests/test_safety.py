@@ -430,7 +430,8 @@ def _unreadable(monkeypatch, module, path):
 
 @pytest.mark.parametrize("case", ["sweep missing", "sweep unreadable", "sweep cycle unreadable", "show missing",
                                   "show corrupt", "tune missing", "tune unreadable", "bench cycle missing",
-                                  "bench corrupt json", "parameters foreign", "components foreign", "paper foreign"])
+                                  "bench corrupt json", "parameters foreign", "configs foreign", "components foreign",
+                                  "paper foreign"])
 def test_every_cli_answers_a_missing_or_unreadable_input_with_one_message(tmp_path, capsys, monkeypatch, case):
     from hydrojax import cycles
     from hydrojax import configs as config      # where every config file is read
@@ -465,7 +466,7 @@ def test_every_cli_answers_a_missing_or_unreadable_input_with_one_message(tmp_pa
         (keep / "bench.json").write_text("{not json" if what == "corrupt json" else "[]")
         argv = ["--out-dir", str(keep), "--no-breakdown", "--batches", "1"]
         argv += ["--cycle", str(tmp_path / "nope.csv")] if what == "cycle missing" else ["--append"]
-    elif cli in ("parameters", "components"):
+    elif cli in ("parameters", "configs", "components"):
         monkeypatch.setattr("hydrojax.reports.components.build", lambda: pytest.fail("computed"))
         (keep / "README.md").write_text("# My project\n")
         argv = ["--out", str(keep / "README.md")]
@@ -500,11 +501,12 @@ def _cli_setups(tmp_path, monkeypatch, out):
             "tune": [SMOKE, "--out", str(out)],
             "bench": ["--out-dir", str(out), "--no-breakdown", "--batches", "1", "--duration", "2"],
             "parameters": ["--out", str(out / "parameters.md")],
+            "configs": ["--out", str(out / "configs.md")],
             "components": ["--out", str(out / "components.md")],
             "paper": ["--out", str(out)]}
 
 
-CLIS = ["sweep", "show", "tune", "bench", "parameters", "components", "paper"]
+CLIS = ["sweep", "show", "tune", "bench", "parameters", "configs", "components", "paper"]
 
 
 def _prog(cli):
@@ -534,9 +536,10 @@ def test_every_cli_answers_a_full_disk_and_keeps_what_existed(tmp_path, capsys, 
     out.mkdir()
     write_marker(str(out), "hydrojax.x")
     old = {"sweep": "chunks/chunk_00000.csv", "bench": "bench.json", "parameters": "parameters.md",
-           "components": "components.md"}.get(cli, "run.json")
+           "configs": "configs.md", "components": "components.md"}.get(cli, "run.json")
     (out / old).parent.mkdir(exist_ok=True)
     (out / old).write_text({"bench": "[]", "parameters": "# Parameters\nold\n",
+                            "configs": "# Config reference\nold\n",
                             "components": "# Component figures\nold\n"}.get(cli, "{}"))
     if cli == "sweep":                             # a started sweep of this config, continued
         from hydrojax.sweep.__main__ import _config_hash

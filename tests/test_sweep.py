@@ -270,7 +270,7 @@ def test_lhs_is_stratified_and_seeded(tmp_path, cycles):
 @pytest.mark.parametrize("handling, message", [
     ("handling = 3", "scenarios.handling = 3"),
     ("handling = {driver = \"floor\"}", "scenarios.handling.driver"),
-    ("handling = {speed = 80}", "unknown key(s) speed"),
+    ("handling = {speed = 80}", "scenarios.handling.speed: unknown key"),
 ])
 def test_handling_config_errors_name_the_key(tmp_path, cycles, capsys, handling, message):
     cfg = write_cfg(tmp_path, cycles, **{"acceleration = false": "acceleration = false\n" + handling})

@@ -1,75 +1,7 @@
-"""Sweep configuration: TOML schema, validation with messages that name the key, and design generation.
-
-Schema (README "Sweep configs" has an example)::
-
-    name = "paper"                     # required; output folder reports/sweeps/<name>/ unless --out
-    include = ["gains.toml"]           # optional TOML files whose [base] tables merge into base (paths relative to
-                                       # this file; later files and this file's own [base] win; an included file's
-                                       # own includes merge under its [base]; a file reached twice is an error)
-    [base]                             # overrides of the paper design by dotted path, SI units as docs/parameters.md
-    "accumulator.p_max" = 40e6
-    layout = "4WD"                     # categorical base choices: layout (4WD | FWD | FWD-110), loss_set, chassis
-    [data]                             # optional user data files
-    engine_map = "my_map.csv"          # speed_rpm,torque_nm,fuel_gps grid; engine_wot = "wot.csv"
-    wheel_pm_map = "pm.csv"            # a supplier's pump/motor efficiency or loss map for the wheel machines
-    pump_map = "pump.csv"              # ... and for the engine pump (hydrojax.components.pump_motor_maps; they
-                                       # then use the table loss model, scaled to each design's displacement)
-    tire = "supplier.tir"              # a PAC2002 tyre property file (hydrojax.components.tire.tire_params_from_tir)
-    [variations]
-    method = "lhs"                     # lhs | sobol | halton | random | grid (grid: only explicit lists);
-                                       # lhs, sobol, halton: scipy.stats.qmc, scrambled; random: uniform
-    samples = 1024                     # continuous samples (sobol: a power of two)
-    seed = 0
-    scramble = true                    # lhs: random point in its stratum (false: the stratum's centre);
-                                       # sobol, halton: Owen / permutation scrambling (false: the bare sequence)
-    optimization = "random-cd"         # optional, lhs / sobol / halton: scipy's "random-cd" or "lloyd"
-    [variations.ranges]                # continuous ranges [lo, hi] by dotted path
-    "wheel_pm.displacement" = [40e-6, 80e-6]
-    [variations.grid]                  # explicit lists, crossed with the samples
-    "power.soc_high" = [0.35, 0.45]
-    [variations.choices]               # categorical lists, crossed with everything
-    layout = ["4WD", "FWD-110"]
-    [scenarios]
-    cycles = ["udds", "hwfet"]         # shipped names or CSV paths (relative to this file)
-    acceleration = true                # 0-30 / 0-60 run
-    handling = true                    # SIS -> A -> the FMVSS 126 sine-with-dwell series per design (metrics
-                                       # handling.*: pass_fraction, max_pass_amplitude_deg, ...); or a table
-                                       # {driver = "coast" (FMVSS, default) | "hold" | "speed_pi"}; default
-                                       # false (it adds ~20-40 %)
-    optimal = true                     # the DP fuel bound of every design on every cycle (hydrojax.optimal: metrics
-                                       # <cycle>.mpg_dp, .mpg_label_dp, .engine_starts_dp, .control_gap, ...,
-                                       # combined.mpg_label_dp; the report's second front); default false (about
-                                       # 0.24-0.28 s per design and UDDS on 2 cores)
-    [[objectives]]                     # metric names <scenario>.<metric>; combined.* = 55/45 harmonic of udds, hwfet
-    metric = "combined.mpg_label"
-    sense = "max"
-    [[constraints]]
-    metric = "udds.trace_ok"
-    op = "=="                          # == != < <= > >=
-    value = true
-    [analysis]                         # optional: global sensitivity of every objective (SALib)
-    sensitivity = "sobol"              # or "morris". Every varied input becomes a factor, uniform over its range or
-                                       # its listed values (grid and choices are sampled, not crossed); the sample
-                                       # is SALib's (no variations.method) and variations.samples its base size N:
-                                       # sobol N (k + 2) designs for k factors (N a power of two), morris N (k + 1).
-                                       # Writes sensitivity.csv and sensitivity.png; run.fidelity not "screen"
-    metrics = ["combined.mpg_label"]   # the metrics analysed (default: the objectives)
-    levels = 4                         # morris: grid levels
-    resamples = 1000                   # bootstrap resamples of the confidence intervals
-    confidence = 0.95
-    [tune]                             # optional: tune each design's gains before it runs (hydrojax.tune config:
-    config = "tune_vsc.toml"           # its gains, maneuvers, loss, optimizer; its [designs] are ignored); costly
-    [run]
-    chunk = 256                        # designs per compiled chunk (the last is padded)
-    dt = 0.01                          # the dynamic model's step (maneuvers always, cycles when dynamic)
-    dtype = "float32"
-    color_by = "wheel_pm.displacement"
-    fidelity = "dynamic"               # or "quasi_static": cycles and 0-60 on the quasi-static model at its own
-                                       # steps (hydrojax.models.quasi_static.DT; reports/fidelity.md), ~20x faster;
-                                       # or "screen": every design quasi-static, then the quasi-static front and
-                                       # the screen_neighbours designs nearest to being on it re-run dynamic (the front
-                                       # from those)
-    screen_neighbours = 32             # "screen": designs re-run beside the quasi-static front
+"""Sweep configuration: the tables of a sweep config (dataclasses read by :func:`hydrojax.configs.read`: every
+key's type, default, range and doc, listed in ``docs/configs.md``), the checks across keys and against the parameter
+table, with messages that name the key, and design generation. ``sweeps/paper.toml`` and the README's "Sweeps"
+section show a whole config.
 """
 from __future__ import annotations
 
@@ -82,7 +14,7 @@ import numpy as np
 from ..components import engine as eng
 from ..components import tire as ty
 from ..components.pump_motor_maps import load_map_csv
-from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, read_header  # the shared grammar
+from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, option, read, read_header, read_table
 from ..configs import fail as _fail, number as _number, table as _table
 from ..cycles import SHIPPED_CYCLES, CycleError, load_cycle
 from ..design import parameters
@@ -98,18 +30,125 @@ __all__ = ["ConfigError", "SweepConfig", "load_config", "generate", "variations"
 
 TOP_KEYS = {"name", "include", "base", "data", "variations", "scenarios", "objectives", "constraints", "run",
             "tune", "analysis"}
-ANALYSIS_KEYS = {"sensitivity", "metrics", "levels", "resamples", "confidence"}
-VAR_KEYS = {"method", "samples", "seed", "scramble", "optimization", "ranges", "grid", "choices"}
 METHODS = ("lhs", "sobol", "halton", "random", "grid")
 QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # method -> scipy.stats.qmc engine
 OPTIMIZATIONS = ("random-cd", "lloyd")
 DISCREPANCY_MAX = 16384     # samples up to which run.json's centred L2 discrepancy is computed (O(n^2 k))
-SCEN_KEYS = {"cycles", "acceleration", "handling", "optimal"}
-RUN_KEYS = {"chunk", "dt", "dtype", "color_by", "fidelity", "screen_neighbours"}
 FIDELITIES = ("dynamic", "quasi_static", "screen")
-DATA_KEYS = {"engine_map", "engine_wot", "wheel_pm_map", "pump_map", "tire"}
+DRIVERS = ("coast", "hold", "speed_pi")
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
+
+
+# ------------------------------------------------------------------------------- the tables (docs/configs.md)
+
+@dataclass(frozen=True)
+class Data:
+    """``[data]``: optional user data files (paths relative to the config). A bad file stops the config with the
+    file, the line and what is wrong."""
+    engine_map: str | None = option(None, "engine fuel map, CSV speed_rpm,torque_nm,fuel_gps on a grid "
+                                       "(hydrojax.components.engine)")
+    engine_wot: str | None = option(None, "engine wide-open-throttle torque curve, CSV speed_rpm,torque_nm")
+    wheel_pm_map: str | None = option(None, "a supplier's efficiency or loss map of the wheel pump/motors "
+                                         "(hydrojax.components.pump_motor_maps; the machines then use the table loss "
+                                         "model, scaled to each design's displacement)")
+    pump_map: str | None = option(None, "... and of the engine pump")
+    tire: str | None = option(None, "a PAC2002 tyre property file (.tir; its pure-slip coefficients and unloaded "
+                                    "radius)")
+
+
+@dataclass(frozen=True)
+class Variations:
+    """``[variations]``: how the designs are sampled. ``[variations.ranges]`` maps dotted parameter paths to
+    continuous ranges ``[lo, hi]`` inside the parameter's physical range (docs/parameters.md);
+    ``[variations.grid]`` to explicit lists of values, crossed with the samples; ``[variations.choices]`` the
+    categorical choices (layout, loss_set, chassis) to lists, crossed with everything. The designs: every discrete
+    combination (the last key fastest), each with every continuous sample."""
+    method: str = option("lhs", "lhs, sobol, halton: scipy.stats.qmc's, seeded; random: uniform; grid: only explicit "
+                             "lists. Not with [analysis] sensitivity, whose sample is SALib's", choices=METHODS)
+    samples: int = option(1, "continuous samples (with [analysis] sensitivity: its base size N)", lo=1)
+    seed: int = option(0, "the sample's seed", lo=0)
+    scramble: bool = option(True, "lhs: a random point in its stratum (false: the stratum's centre); sobol, halton: "
+                               "Owen / permutation scrambling (false: the bare sequence)")
+    optimization: str | None = option(None, "lhs, sobol, halton: scipy's space-filling optimization",
+                                   choices=OPTIMIZATIONS)
+    ranges: dict = option({}, "dotted path = [lo, hi]")
+    grid: dict = option({}, "dotted path = [values]")
+    choices: dict = option({}, "choice = [values] (layout, loss_set, chassis)")
+
+
+@dataclass(frozen=True)
+class Scenarios:
+    """``[scenarios]``: what every design runs."""
+    cycles: list[str] = option(["udds", "hwfet"], "shipped cycle names (udds, fuds, hwfet) or CSV paths "
+                                               "time_s,speed_mps (relative to the config)")
+    acceleration: bool = option(True, "the 0-30 / 0-60 run (metrics accel.*)")
+    handling: bool | dict = option(False, "SIS -> A -> the FMVSS 126 sine-with-dwell series per design (metrics "
+                                       "handling.*: pass_fraction, max_pass_amplitude_deg, ...), coasting as FMVSS "
+                                       "126 has it; or a table {driver = ...} ([scenarios.handling]); adds ~20-40 %")
+    optimal: bool = option(False, "the DP fuel bound of every design on every cycle (hydrojax.optimal: <cycle>.mpg_dp, "
+                               ".mpg_label_dp, .engine_starts_dp, .control_gap, ..., combined.mpg_label_dp; the "
+                               "report's second front); about 0.24-0.28 s per design and UDDS on 2 cores")
+
+
+@dataclass(frozen=True)
+class Handling:
+    """``[scenarios.handling]``: the handling series' driver."""
+    driver: str = option("coast", "coast: the steer starts with the vehicle coasting (FMVSS 126 S7.9); hold: the "
+                               "paper's held throttle; speed_pi: a speed controller", choices=DRIVERS)
+
+
+@dataclass(frozen=True)
+class Objective:
+    """``[[objectives]]``: what the Pareto front trades (default: combined.mpg_label max, accel.t_0_60_s min)."""
+    metric: str = option(doc="<scenario>.<metric> (hydrojax.METRICS; combined.* = the 55/45 harmonic of udds, hwfet)")
+    sense: str = option(doc="whether more or less is better", choices=("max", "min"))
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """``[[constraints]]``: what a design must meet to be on the front."""
+    metric: str = option(doc="<scenario>.<metric>")
+    op: str = option(doc="the comparison", choices=OPS)
+    value: bool | float = option(doc="the bound")
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """``[analysis]``: optional global sensitivity (SALib) of the objectives or of ``metrics``. Every varied input is
+    a factor, uniform over its range or its listed values (grid and choices sampled, not crossed); the sample is
+    SALib's: sobol N (k + 2) designs for k factors (N = variations.samples, a power of two), morris N (k + 1).
+    Writes sensitivity.csv and sensitivity.png; run.fidelity not "screen"."""
+    sensitivity: str = option("", "the method (none: no analysis)", choices=sensitivity.KINDS)
+    metrics: list[str] = option([], "the distinct metrics analysed (none: the objectives)")
+    levels: int = option(4, "morris only: grid levels (SALib suggests an even count)", lo=2)
+    resamples: int = option(1000, "bootstrap resamples of the confidence intervals", lo=10)
+    confidence: float = option(0.95, "the intervals' level", rule=(lambda c: 0.0 < c < 1.0, "a level in (0, 1)"))
+
+
+@dataclass(frozen=True)
+class TuneRef:
+    """``[tune]``: optional, tune each design's gains before it runs (costly: a gradient tuning per chunk)."""
+    config: str = option(doc="a hydrojax.tune config (its gains, maneuvers, loss, optimizer; its [designs] ignored)")
+
+
+@dataclass(frozen=True)
+class Run:
+    """``[run]``: how the sweep runs."""
+    chunk: int = option(256, "designs per compiled chunk (the last is padded); memory is bounded by it", lo=1)
+    dt: float = option(0.01, "the dynamic model's step (maneuvers always, cycles and 0-60 when dynamic)", hi=0.05,
+                    unit="s", rule=(divides_second, "a step in (0, 0.05] s that divides one second"))
+    dtype: str = option("float32", "the floating-point type of the runs", choices=("float32", "float64"))
+    color_by: str | None = option(None, "the varied input that colours the report's points (none: the first varied)")
+    fidelity: str = option("dynamic", "quasi_static: cycles and 0-60 on the quasi-static model at its own steps "
+                                   "(reports/fidelity.md), ~20x faster; screen: every design quasi-static, then the "
+                                   "quasi-static front and the screen_neighbours designs nearest to being on it "
+                                   "re-run dynamic (the front drawn from those)", choices=FIDELITIES)
+    screen_neighbours: int = option(32, "screen only: designs re-run beside the quasi-static front", lo=0)
+
+
+TABLES = {"data": Data, "variations": Variations, "scenarios": Scenarios, "scenarios.handling": Handling,
+          "objectives": Objective, "constraints": Constraint, "analysis": Analysis, "tune": TuneRef, "run": Run}
 
 
 @dataclass
@@ -172,97 +211,86 @@ def load_config(path: str) -> SweepConfig:
     """Read and validate a sweep config (no simulation, nothing written). Raises ConfigError."""
     cfg, here, name, base = read_header(path, TOP_KEYS)
     table = parameters().set_index("path")
-    for key, value in base.items():
-        _check_value(key, value, table, "base")
+    for k, value in base.items():
+        _check_value(k, value, table, "base")
 
-    data = _table(cfg, "data", DATA_KEYS)
-    for key, value in data.items():
-        if not isinstance(value, str):
-            _fail(f"data.{key} = {value!r}: expected a file path")
+    data = {k: v for k, v in vars(read_table(Data, cfg, "data")).items() if v is not None}
+    for k, value in data.items():
         p = value if os.path.isabs(value) else os.path.join(here, value)
         if not os.path.isfile(p):
-            _fail(f"data.{key} = {value!r}: no such file ({p})")
-        data[key] = p
+            _fail(f"data.{k} = {value!r}: no such file ({p})")
+        data[k] = p
     if data:
         _check_data(data)
 
-    analysis = _analysis(cfg)
-    var = _table(cfg, "variations", VAR_KEYS)
-    if analysis["sensitivity"]:
-        for key in ("method", "scramble", "optimization"):
-            if key in var:
-                _fail(f"variations.{key}: not with analysis.sensitivity = {analysis['sensitivity']!r}, whose sample "
+    analysis = read_table(Analysis, cfg, "analysis")
+    given = {k: set(_table(cfg, k)) for k in ("analysis", "variations", "run")}
+    only = dict(levels="morris")
+    for k in sorted(given["analysis"] - {"sensitivity"}):
+        if only.get(k, analysis.sensitivity) != analysis.sensitivity or not analysis.sensitivity:
+            _fail(f"analysis.{k}: only with analysis.sensitivity = {only.get(k, 'sobol or morris')!r}")
+    if len(set(analysis.metrics)) < len(analysis.metrics):
+        _fail(f"analysis.metrics = {analysis.metrics!r}: expected distinct metric names")
+
+    var = read_table(Variations, cfg, "variations")
+    if analysis.sensitivity:
+        for k in ("method", "scramble", "optimization"):
+            if k in given["variations"]:
+                _fail(f"variations.{k}: not with analysis.sensitivity = {analysis.sensitivity!r}, whose sample "
                       f"is SALib's (variations.samples is its base size)")
-    method = "salib" if analysis["sensitivity"] else var.get("method", "lhs")
-    if method not in METHODS + ("salib",):
-        _fail(f"variations.method = {method!r}: expected one of {', '.join(map(repr, METHODS))}")
-    samples = var.get("samples", 1)
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        _fail(f"variations.samples = {samples!r}: expected a positive integer")
-    if (method == "sobol" or analysis["sensitivity"] == "sobol") and samples & (samples - 1):
-        what = "analysis.sensitivity 'sobol'" if analysis["sensitivity"] else "method 'sobol'"
+    method = "salib" if analysis.sensitivity else var.method
+    samples = var.samples
+    if (method == "sobol" or analysis.sensitivity == "sobol") and samples & (samples - 1):
+        what = "analysis.sensitivity 'sobol'" if analysis.sensitivity else "method 'sobol'"
         _fail(f"variations.samples = {samples}: {what} keeps its balance only at a power of two "
               f"(e.g. {1 << (samples - 1).bit_length()}); 'lhs' and 'halton' take any count")
-    scramble = var.get("scramble", True)
-    if not isinstance(scramble, bool):
-        _fail(f"variations.scramble = {scramble!r}: expected true or false")
-    optimization = var.get("optimization")
-    if optimization is not None and (method not in QMC or optimization not in OPTIMIZATIONS):
-        _fail(f"variations.optimization = {optimization!r}: expected {' or '.join(map(repr, OPTIMIZATIONS))}, "
-              f"with method 'lhs', 'sobol' or 'halton'")
-    if "scramble" in var and method not in QMC:
+    if var.optimization is not None and method not in QMC:
+        _fail(f"variations.optimization = {var.optimization!r}: only with method 'lhs', 'sobol' or 'halton'")
+    if "scramble" in given["variations"] and method not in QMC:
         _fail(f"variations.scramble: only with method 'lhs', 'sobol' or 'halton' (method is {method!r})")
-    seed = var.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        _fail(f"variations.seed = {seed!r}: expected an integer")
-    ranges = _table(var, "ranges", where="variations.")
-    grid = _table(var, "grid", where="variations.")
-    choices = _table(var, "choices", where="variations.")
+    ranges, grid, choices = dict(var.ranges), dict(var.grid), dict(var.choices)
     if method == "grid" and ranges:
         _fail("variations.ranges: method 'grid' takes explicit lists only (use variations.grid)")
-    for key, r in ranges.items():
-        k = f"variations.ranges.{key!r}"
-        if key in CATEGORICAL or key not in table.index:
-            _fail(f"{k}: unknown parameter path (see docs/parameters.md)")
+    for k, r in ranges.items():
+        where = f"variations.ranges.{k!r}"
+        if k in CATEGORICAL or k not in table.index:
+            _fail(f"{where}: unknown parameter path (see docs/parameters.md)")
         if not isinstance(r, list) or len(r) != 2:
-            _fail(f"{k} = {r!r}: expected [lo, hi]")
-        lo, hi = _number(r[0], k), _number(r[1], k)
+            _fail(f"{where} = {r!r}: expected [lo, hi]")
+        lo, hi = _number(r[0], where), _number(r[1], where)
         if not lo < hi:
-            _fail(f"{k} = {r!r}: expected lo < hi")
-        row = table.loc[key]
+            _fail(f"{where} = {r!r}: expected lo < hi")
+        row = table.loc[k]
         if lo < row["min"] or hi > row["max"]:
-            _fail(f"{k} = {r!r}: outside the physical range [{row['min']:g}, {row['max']:g}] {row['unit']}")
-        ranges[key] = (lo, hi)
-    for key, values in grid.items():
+            _fail(f"{where} = {r!r}: outside the physical range [{row['min']:g}, {row['max']:g}] {row['unit']}")
+        ranges[k] = (lo, hi)
+    for k, values in grid.items():
         if not isinstance(values, list) or not values:
-            _fail(f"variations.grid.{key!r} = {values!r}: expected a non-empty list")
+            _fail(f"variations.grid.{k!r} = {values!r}: expected a non-empty list")
         for v in values:
-            _check_value(key, v, table, "variations.grid")
-    for key, values in choices.items():
-        if key not in CATEGORICAL:
-            _fail(f"variations.choices.{key!r}: unknown choice (expected one of {', '.join(CATEGORICAL)})")
+            _check_value(k, v, table, "variations.grid")
+    for k, values in choices.items():
+        if k not in CATEGORICAL:
+            _fail(f"variations.choices.{k!r}: unknown choice (expected one of {', '.join(CATEGORICAL)})")
         if not isinstance(values, list) or not values:
-            _fail(f"variations.choices.{key!r} = {values!r}: expected a non-empty list")
+            _fail(f"variations.choices.{k!r} = {values!r}: expected a non-empty list")
         for v in values:
-            if v not in CATEGORICAL[key]:
-                _fail(f"variations.choices.{key!r}: {v!r} is not one of {', '.join(CATEGORICAL[key])}")
+            if v not in CATEGORICAL[k]:
+                _fail(f"variations.choices.{k!r}: {v!r} is not one of {', '.join(CATEGORICAL[k])}")
     overlap = (set(ranges) & set(grid)) | (set(ranges) & set(choices)) | (set(grid) & set(choices))
     if overlap:
         _fail(f"variations: {', '.join(sorted(overlap))} varied twice")
-    if analysis["sensitivity"] and not (ranges or grid or choices):
+    if analysis.sensitivity and not (ranges or grid or choices):
         _fail("analysis.sensitivity: nothing is varied (variations.ranges, grid or choices)")
     for where, listed in (("grid", grid), ("choices", choices)):
-        for key, values in listed.items():
-            if analysis["sensitivity"] and len(values) < 2:
-                _fail(f"variations.{where}.{key!r} = {values!r}: one value is not a factor of "
+        for k, values in listed.items():
+            if analysis.sensitivity and len(values) < 2:
+                _fail(f"variations.{where}.{k!r} = {values!r}: one value is not a factor of "
                       f"analysis.sensitivity (set it in [base])")
 
-    scen = _table(cfg, "scenarios", SCEN_KEYS)
-    cycles = scen.get("cycles", ["udds", "hwfet"])
-    if not isinstance(cycles, list) or not all(isinstance(c, str) for c in cycles):
-        _fail(f"scenarios.cycles = {cycles!r}: expected a list of cycle names or CSV paths")
+    scen = read_table(Scenarios, cfg, "scenarios")
     resolved = []
-    for c in cycles:
+    for c in scen.cycles:
         c2 = c if c.lower() in SHIPPED_CYCLES or os.path.isabs(c) else os.path.join(here, c)
         try:
             load_cycle(c2)
@@ -271,127 +299,64 @@ def load_config(path: str) -> SweepConfig:
         except OSError as e:
             _fail(f"scenarios.cycles: drive cycle {c!r}: cannot read it ({e.strerror or e})")
         resolved.append(c2)
-    acceleration = scen.get("acceleration", True)
-    if not isinstance(acceleration, bool):
-        _fail(f"scenarios.acceleration = {acceleration!r}: expected true or false")
-    handling = scen.get("handling", False)
+    handling = scen.handling
     if isinstance(handling, dict):
-        extra = set(handling) - {"driver"}
-        if extra:
-            _fail(f"scenarios.handling: unknown key(s) {', '.join(sorted(extra))} (expected: driver)")
-        handling = handling.get("driver", "coast")
-        if handling not in ("hold", "coast", "speed_pi"):
-            _fail(f"scenarios.handling.driver = {handling!r}: expected 'hold', 'coast' or 'speed_pi'")
-    elif isinstance(handling, bool):
-        handling = "coast" if handling else ""
+        handling = read(Handling, handling, "scenarios.handling").driver
     else:
-        _fail(f"scenarios.handling = {handling!r}: expected true, false or a table {{driver = ...}}")
-    if not resolved and not acceleration and not handling:
+        handling = "coast" if handling else ""
+    if not resolved and not scen.acceleration and not handling:
         _fail("scenarios: no scenario to run (empty cycles, acceleration = false, no handling)")
-    optimal = scen.get("optimal", False)
-    if not isinstance(optimal, bool):
-        _fail(f"scenarios.optimal = {optimal!r}: expected true or false")
-    if optimal and not resolved:
+    if scen.optimal and not resolved:
         _fail("scenarios.optimal = true but scenarios.cycles is empty: the DP bound is defined on drive cycles")
 
-    scen_names = ([_cycle_name(c) for c in resolved] + (["accel"] if acceleration else [])
+    scen_names = ([_cycle_name(c) for c in resolved] + (["accel"] if scen.acceleration else [])
                   + (["handling"] if handling else []))
     objectives = cfg.get("objectives", [{"metric": "combined.mpg_label", "sense": "max"},
                                         {"metric": "accel.t_0_60_s", "sense": "min"}])
-    if not isinstance(objectives, list) or not objectives:
+    if not isinstance(objectives, list) or not objectives or not all(isinstance(o, dict) for o in objectives):
         _fail("objectives: expected a non-empty list of {metric, sense} tables")
     for i, o in enumerate(objectives):
-        if not isinstance(o, dict) or set(o) != {"metric", "sense"}:
-            _fail(f"objectives[{i}] = {o!r}: expected a table with exactly metric and sense")
-        _check_metric(o["metric"], scen_names, f"objectives[{i}].metric", optimal)
-        if o["sense"] not in ("max", "min"):
-            _fail(f"objectives[{i}].sense = {o['sense']!r}: expected 'max' or 'min'")
+        _check_metric(read(Objective, o, f"objectives[{i}]").metric, scen_names, f"objectives[{i}].metric",
+                      scen.optimal)
     constraints = cfg.get("constraints", [])
-    if not isinstance(constraints, list):
+    if not isinstance(constraints, list) or not all(isinstance(c, dict) for c in constraints):
         _fail("constraints: expected a list of {metric, op, value} tables")
     for i, c in enumerate(constraints):
-        if not isinstance(c, dict) or set(c) != {"metric", "op", "value"}:
-            _fail(f"constraints[{i}] = {c!r}: expected a table with exactly metric, op and value")
-        _check_metric(c["metric"], scen_names, f"constraints[{i}].metric", optimal)
-        if c["op"] not in OPS:
-            _fail(f"constraints[{i}].op = {c['op']!r}: expected one of {' '.join(OPS)}")
-        if not isinstance(c["value"], (bool, int, float)):
-            _fail(f"constraints[{i}].value = {c['value']!r}: expected a number or a boolean")
+        _check_metric(read(Constraint, c, f"constraints[{i}]").metric, scen_names, f"constraints[{i}].metric",
+                      scen.optimal)
 
-    run = _table(cfg, "run", RUN_KEYS)
-    chunk = run.get("chunk", 256)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        _fail(f"run.chunk = {chunk!r}: expected a positive integer")
-    dt = _number(run.get("dt", 0.01), "run.dt")
-    if not (dt <= 0.05 and divides_second(dt)):
-        _fail(f"run.dt = {dt!r}: expected a step in (0, 0.05] s that divides one second")
-    dtype = run.get("dtype", "float32")
-    if dtype not in ("float32", "float64"):
-        _fail(f"run.dtype = {dtype!r}: expected 'float32' or 'float64'")
-    fidelity = run.get("fidelity", "dynamic")
-    if fidelity not in FIDELITIES:
-        _fail(f"run.fidelity = {fidelity!r}: expected one of {', '.join(FIDELITIES)}")
-    neighbours = run.get("screen_neighbours", 32)
-    if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 0:
-        _fail(f"run.screen_neighbours = {neighbours!r}: expected a non-negative integer")
-    for i, m in enumerate(analysis["analysis_metrics"]):
-        _check_metric(m, scen_names, f"analysis.metrics[{i}]", optimal)
-    if analysis["sensitivity"] and fidelity == "screen":
+    run = read_table(Run, cfg, "run")
+    for i, m in enumerate(analysis.metrics):
+        _check_metric(m, scen_names, f"analysis.metrics[{i}]", scen.optimal)
+    if analysis.sensitivity and run.fidelity == "screen":
         _fail("analysis.sensitivity with run.fidelity = \"screen\": the indices need every design on one model "
               "(\"quasi_static\" or \"dynamic\")")
-    if "screen_neighbours" in run and fidelity != "screen":
-        _fail(f"run.screen_neighbours is set but run.fidelity = {fidelity!r}: it only applies to \"screen\"")
-    color_by = run.get("color_by")
+    if "screen_neighbours" in given["run"] and run.fidelity != "screen":
+        _fail(f"run.screen_neighbours is set but run.fidelity = {run.fidelity!r}: it only applies to \"screen\"")
     varied = list(ranges) + list(grid) + list(choices)
+    color_by = run.color_by
     if color_by is not None and color_by not in varied:
         _fail(f"run.color_by = {color_by!r}: expected one of the varied inputs ({', '.join(varied) or 'none'})")
     if color_by is None and varied:
         color_by = varied[0]
 
-    tune = _table(cfg, "tune", {"config"})
     tune_path = ""
-    if tune:
-        if not isinstance(tune.get("config"), str):
-            _fail(f"tune.config = {tune.get('config')!r}: expected the path of a hydrojax.tune config")
-        tune_path = tune["config"] if os.path.isabs(tune["config"]) else os.path.join(here, tune["config"])
+    if "tune" in cfg:
+        tune = read_table(TuneRef, cfg, "tune").config
+        tune_path = tune if os.path.isabs(tune) else os.path.join(here, tune)
         try:
             load_tune(tune_path)
         except (TuneError, OSError) as e:
-            _fail(f"tune.config = {tune['config']!r}: {e}")
+            _fail(f"tune.config = {tune!r}: {e}")
 
-    sc = SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
-                     scramble=scramble, optimization=optimization,
-                     seed=seed, ranges=ranges, grid=grid, choices=choices, cycles=resolved,
-                     acceleration=acceleration, objectives=objectives, constraints=constraints, chunk=chunk,
-                     handling=handling, optimal=optimal, tune=tune_path, dt=dt, dtype=dtype, color_by=color_by, fidelity=fidelity,
-                     screen_neighbours=neighbours, **analysis, raw=cfg)
-    return sc
-
-
-def _analysis(cfg) -> dict:
-    """The [analysis] table, validated, as SweepConfig fields (the defaults where it is absent)."""
-    a = _table(cfg, "analysis", ANALYSIS_KEYS)
-    kind = a.get("sensitivity", "")
-    if "sensitivity" in a and kind not in sensitivity.KINDS:
-        _fail(f"analysis.sensitivity = {kind!r}: expected one of {', '.join(map(repr, sensitivity.KINDS))}")
-    only = dict(levels="morris")
-    for key in sorted(set(a) - {"sensitivity"}):
-        if only.get(key, kind) != kind or not kind:
-            _fail(f"analysis.{key}: only with analysis.sensitivity = {only.get(key, 'sobol or morris')!r}")
-    levels, resamples = a.get("levels", 4), a.get("resamples", 1000)
-    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 2:
-        _fail(f"analysis.levels = {levels!r}: expected an integer of at least 2 (SALib suggests an even count)")
-    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 10:
-        _fail(f"analysis.resamples = {resamples!r}: expected an integer of at least 10 (bootstrap resamples)")
-    confidence = _number(a.get("confidence", 0.95), "analysis.confidence")
-    if not 0.0 < confidence < 1.0:
-        _fail(f"analysis.confidence = {confidence!r}: expected a level in (0, 1), e.g. 0.95")
-    metrics = a.get("metrics", [])
-    if (not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics)
-            or len(set(metrics)) < len(metrics)):
-        _fail(f"analysis.metrics = {metrics!r}: expected a list of distinct metric names ('<scenario>.<metric>')")
-    return dict(sensitivity=kind, analysis_metrics=metrics, levels=levels, resamples=resamples,
-                confidence=confidence)
+    return SweepConfig(name=name, path=os.path.abspath(path), base=base, data=data, method=method, samples=samples,
+                       scramble=var.scramble, optimization=var.optimization, seed=var.seed, ranges=ranges, grid=grid,
+                       choices=choices, cycles=resolved, acceleration=scen.acceleration, objectives=objectives,
+                       constraints=constraints, chunk=run.chunk, handling=handling, optimal=scen.optimal,
+                       tune=tune_path, dt=run.dt, dtype=run.dtype, color_by=color_by, fidelity=run.fidelity,
+                       screen_neighbours=run.screen_neighbours, sensitivity=analysis.sensitivity,
+                       analysis_metrics=list(analysis.metrics), levels=analysis.levels,
+                       resamples=analysis.resamples, confidence=analysis.confidence, raw=cfg)
 
 
 def _check_value(key, value, table, where):

@@ -1,37 +1,7 @@
-"""Tuning configuration: TOML schema, validation with messages that name the key, and the designs it tunes.
-
-Schema (``sweeps/tune_vsc.toml`` is a full example; docs/tune.md explains each part)::
-
-    name = "vsc"                       # required; output folder reports/tune/<name>/ unless --out
-    include = ["gains.toml"]           # optional TOML files whose [base] tables merge into base (as sweep configs)
-    [base]                             # overrides of the paper design by dotted path (and layout, loss_set, chassis)
-    "vsc.strategy" = 0
-    [designs]                          # optional: designs tuned at once (vmapped), one list per dotted path
-    "vehicle.chassis.mass" = [2903.0, 3300.0]
-    [gains]                            # tuned leaves and their box: [lo, hi] (log scale) or a table
-    "vsc.kp" = [1e4, 1e6]
-    "vsc.kd" = { range = [10.0, 1e5], scale = "log" }
-    [maneuvers]                        # the tuning batch: every combination of the lists
-    amplitude_deg = [57.0, 85.5, 114.0]
-    direction = [1.0, -1.0]
-    mu_road = [0.5, 0.9]
-    speed_kmh = [80.0]
-    [holdout]                          # maneuvers never in a gradient step (same keys), evaluated before/after
-    [loss]                             # surrogate widths (LossSpec fields) and the weights of the terms
-    tau_ratio = 0.03
-    [loss.weights]
-    yaw_error = 1.0
-    [optimizer]                        # method adam|sgd, learning_rate, max_iter, rtol, patience, clip, seed,
-    max_iter = 40                      # init_jitter
-    [random_search]                    # the baseline: budget forward evaluations of the tuning batch (0: none)
-    budget = 256
-    seed = 0
-    [memory]                           # gradient-step memory at these maneuver lengths (s after COS); [] none
-    after_cos_s = [2.0, 6.0]
-    [gradient_check]                   # optional: float64 autodiff vs central differences on one full run
-    enabled = true                     # (amplitude_deg, mu_road, speed_kmh, rel_step)
-    [run]                              # dt, dtype, log_every, after_cos_s, lead_s, driver, soc0, checkpoint,
-    dt = 0.01                          # reference_deg (A), identify (A and K_us from each design's own SIS run)
+"""Tuning configuration: the tables of a ``hydrojax.tune`` config (dataclasses read by
+:func:`hydrojax.configs.read`, listed in ``docs/configs.md``), the checks across keys and against the parameter
+table, with messages that name the key, and the designs it tunes. ``sweeps/tune_vsc.toml`` is a full example;
+``docs/tune.md`` explains each part.
 """
 from __future__ import annotations
 
@@ -41,7 +11,7 @@ import os
 
 import numpy as np
 
-from ..configs import CATEGORICAL, ConfigError, divides_second, read_header  # one grammar for every config
+from ..configs import CATEGORICAL, ConfigError, divides_second, option, read, read_header, read_table
 from ..configs import table as _table
 from ..design import from_values, parameters
 from .loss import TERMS, GainBox, LossSpec, Maneuvers, RunSpec, maneuver_grid
@@ -51,12 +21,63 @@ __all__ = ["ConfigError", "TuneConfig", "load_config", "build_designs", "CATEGOR
 
 TOP_KEYS = {"name", "include", "base", "designs", "gains", "maneuvers", "holdout", "loss", "optimizer",
             "random_search", "memory", "gradient_check", "run"}
-MANEUVER_KEYS = {"amplitude_deg": (1.0, 300.0), "direction": (-1.0, 1.0), "mu_road": (0.05, 1.2),
-                 "speed_kmh": (20.0, 150.0)}
-LOSS_KEYS = {f.name for f in dataclasses.fields(LossSpec)} - {"weights"}
-OPT_KEYS = {f.name for f in dataclasses.fields(OptimSpec)}
-RUN_KEYS = {f.name for f in dataclasses.fields(RunSpec)} | {"identify"}
 MAX_DESIGNS = 64
+
+
+# ------------------------------------------------------------------------------- the tables (docs/configs.md)
+
+def _non_empty(v):
+    return len(v) > 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ManeuverTable:
+    """``[maneuvers]`` (required) and ``[holdout]`` (optional, maneuvers never in a gradient step, evaluated before
+    and after): sine-with-dwell runs, every combination of the lists."""
+    amplitude_deg: list[float] = option(doc="handwheel amplitudes", lo=1.0, hi=300.0, unit="deg",
+                                     rule=(_non_empty, "a non-empty list"))
+    direction: list[float] = option([1.0, -1.0], "+1 (left first) and/or -1 (right first)",
+                                 rule=(lambda v: _non_empty(v) and all(x in (1.0, -1.0) for x in v),
+                                       "+1 (left first) and/or -1 (right first)"))
+    mu_road: list[float] = option([0.9], "road friction coefficients", lo=0.05, hi=1.2,
+                               rule=(_non_empty, "a non-empty list"))
+    speed_kmh: list[float] = option([80.0], "entry speeds", lo=20.0, hi=150.0, unit="km/h",
+                                 rule=(_non_empty, "a non-empty list"))
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomSearch:
+    """``[random_search]``: the baseline the gradient descent is compared with."""
+    budget: int = option(0, "forward evaluations of the tuning batch (0: none)", lo=0)
+    seed: int = option(0, "its seed", lo=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTable(RunSpec):
+    """``[run]``: the simulated maneuvers' settings (hydrojax.tune.loss.RunSpec) and ``identify``."""
+    identify: bool = option(False, "A and K_us from each design's own slowly increasing steer run (else "
+                                "reference_deg)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Memory:
+    """``[memory]``: the gradient step's memory measured at these maneuver lengths."""
+    after_cos_s: list[float] = option([], "maneuver lengths after COS (each at least run.after_cos_s's minimum); []: "
+                                       "none", hi=60.0, unit="s")
+
+
+@dataclasses.dataclass(frozen=True)
+class GradientCheck:
+    """``[gradient_check]``: optional, float64 autodiff against central differences on one full run."""
+    enabled: bool = option(False, "run the check")
+    amplitude_deg: float = option(120.0, "its handwheel amplitude", lo=1.0, hi=300.0, unit="deg")
+    mu_road: float = option(0.9, "its road friction", lo=0.05, hi=1.2)
+    speed_kmh: float = option(80.0, "its entry speed", lo=20.0, hi=150.0, unit="km/h")
+    rel_step: float = option(1e-4, "the differences' relative step", lo=1e-8, hi=1e-1)
+
+
+TABLES = {"maneuvers": ManeuverTable, "loss": LossSpec, "optimizer": OptimSpec, "random_search": RandomSearch,
+          "memory": Memory, "gradient_check": GradientCheck, "run": RunTable}
 
 
 @dataclasses.dataclass
@@ -96,12 +117,6 @@ def _number(value, key, lo=-math.inf, hi=math.inf, what=""):
     return v
 
 
-def _integer(value, key, lo):
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        _fail(f"{key} = {value!r}: expected an integer >= {lo}")
-    return int(value)
-
-
 def _check_value(key, value, table, where):
     if key in CATEGORICAL:
         if value not in CATEGORICAL[key]:
@@ -113,25 +128,13 @@ def _check_value(key, value, table, where):
     return _number(value, f"{where}.{key!r}", row["min"], row["max"], f" (physical range, {row['unit']})")
 
 
-def _maneuvers(cfg, key, required):
-    t = _table(cfg, key, set(MANEUVER_KEYS))
-    if not t:
+def _maneuvers(cfg, name, required):
+    if name not in cfg:
         if required:
-            _fail(f"{key}: required table with amplitude_deg (and optionally direction, mu_road, speed_kmh)")
+            _fail(f"{name}: required table with amplitude_deg (and optionally direction, mu_road, speed_kmh)")
         return None
-    if "amplitude_deg" not in t:
-        _fail(f"{key}.amplitude_deg: required (handwheel amplitudes, deg)")
-    lists = {}
-    defaults = dict(direction=[1.0, -1.0], mu_road=[0.9], speed_kmh=[80.0])
-    for k, (lo, hi) in MANEUVER_KEYS.items():
-        v = t.get(k, defaults.get(k))
-        if not isinstance(v, list) or not v:
-            _fail(f"{key}.{k} = {v!r}: expected a non-empty list of numbers")
-        vals = [_number(x, f"{key}.{k}", lo, hi) for x in v]
-        if k == "direction" and any(x not in (1.0, -1.0) for x in vals):
-            _fail(f"{key}.direction = {v!r}: expected +1 (left first) and/or -1 (right first)")
-        lists[k] = vals
-    return maneuver_grid(lists["amplitude_deg"], lists["direction"], lists["mu_road"], lists["speed_kmh"])
+    t = read_table(ManeuverTable, cfg, name)
+    return maneuver_grid(t.amplitude_deg, t.direction, t.mu_road, t.speed_kmh)
 
 
 def _gains(cfg, table):
@@ -194,85 +197,42 @@ def load_config(path: str) -> TuneConfig:
     maneuvers = _maneuvers(cfg, "maneuvers", True)
     holdout = _maneuvers(cfg, "holdout", False)
 
-    loss_t = _table(cfg, "loss", LOSS_KEYS | {"weights"})
+    loss_t = _table(cfg, "loss")
     weights = _table(loss_t, "weights", set(TERMS), where="loss.")
     weights = {k: _number(v, f"loss.weights.{k}", 0.0) for k, v in weights.items()}
     if "weights" not in loss_t:
         weights = dict(LossSpec().weights)
     if not any(v > 0.0 for v in weights.values()):
         _fail(f"loss.weights: at least one positive weight expected (terms: {', '.join(TERMS)})")
-    surrogate = {k: _number(v, f"loss.{k}", 0.0) for k, v in loss_t.items() if k != "weights"}
-    for k in ("tau_peak", "tau_ratio", "tau_disp", "tau_beta", "peak_floor"):
-        if k in surrogate and surrogate[k] <= 0.0:
-            _fail(f"loss.{k} = {surrogate[k]!r}: expected > 0")
-    loss = LossSpec(weights=tuple(weights.items()), **surrogate)
+    loss = read(LossSpec, {k: v for k, v in loss_t.items() if k != "weights"}, "loss")
+    loss = dataclasses.replace(loss, weights=tuple(weights.items()))
 
-    opt_t = _table(cfg, "optimizer", OPT_KEYS)
-    method = opt_t.get("method", "adam")
-    if method not in ("adam", "sgd"):
-        _fail(f"optimizer.method = {method!r}: expected 'adam' or 'sgd'")
-    opt = OptimSpec(
-        method=method,
-        learning_rate=_number(opt_t.get("learning_rate", 0.1), "optimizer.learning_rate", 1e-6, 10.0),
-        max_iter=_integer(opt_t.get("max_iter", 40), "optimizer.max_iter", 1),
-        rtol=_number(opt_t.get("rtol", 1e-3), "optimizer.rtol", 0.0, 1.0),
-        patience=_integer(opt_t.get("patience", 5), "optimizer.patience", 1),
-        clip=_number(opt_t.get("clip", 1.0), "optimizer.clip", 0.0),
-        seed=_integer(opt_t.get("seed", 0), "optimizer.seed", 0),
-        init_jitter=_number(opt_t.get("init_jitter", 0.0), "optimizer.init_jitter", 0.0, 10.0),
-        screen=_integer(opt_t.get("screen", 0), "optimizer.screen", 0))
+    opt = read_table(OptimSpec, cfg, "optimizer")
+    rs = read_table(RandomSearch, cfg, "random_search")
 
-    rs = _table(cfg, "random_search", {"budget", "seed"})
-    rs_budget = _integer(rs.get("budget", 0), "random_search.budget", 0)
-    rs_seed = _integer(rs.get("seed", 0), "random_search.seed", 0)
-
-    run_t = _table(cfg, "run", RUN_KEYS)
-    dt = _number(run_t.get("dt", 0.01), "run.dt", 1e-4, 0.05)
-    if not divides_second(dt):
-        _fail(f"run.dt = {dt!r}: expected a step that divides one second")
-    log_every = _number(run_t.get("log_every", 0.05), "run.log_every", dt, 1.0)
-    steps = round(log_every / dt)
-    if abs(steps * dt - log_every) > 1e-9 or not divides_second(log_every):
+    run_t = read_table(RunTable, cfg, "run")
+    dt, log_every = run_t.dt, run_t.log_every
+    if log_every < dt or abs(round(log_every / dt) * dt - log_every) > 1e-9 or not divides_second(log_every):
         _fail(f"run.log_every = {log_every!r}: expected a multiple of run.dt that divides one second")
-    dtype = run_t.get("dtype", "float32")
-    if dtype not in ("float32", "float64"):
-        _fail(f"run.dtype = {dtype!r}: expected 'float32' or 'float64'")
-    driver = run_t.get("driver", "coast")
-    if driver not in ("hold", "speed_pi", "coast"):
-        _fail(f"run.driver = {driver!r}: expected 'hold', 'speed_pi' or 'coast'")
-    identify = run_t.get("identify", False)
-    checkpoint = run_t.get("checkpoint", True)
-    for k, v in (("identify", identify), ("checkpoint", checkpoint)):
-        if not isinstance(v, bool):
-            _fail(f"run.{k} = {v!r}: expected true or false")
     min_after = 1.75 + 2.0 * log_every          # the COS + 1.75 s sample must fall inside the logged run
-    run = RunSpec(dt=dt, log_every=log_every,
-                  after_cos_s=_number(run_t.get("after_cos_s", 2.0), "run.after_cos_s", min_after, 30.0),
-                  lead_s=_number(run_t.get("lead_s", 1.0), "run.lead_s", 0.2, 5.0), driver=driver,
-                  soc0=_number(run_t.get("soc0", 0.6), "run.soc0", 0.0, 1.0),
-                  reference_deg=_number(run_t.get("reference_deg", 28.5), "run.reference_deg", 1.0, 100.0),
-                  dtype=dtype, checkpoint=checkpoint)
+    if run_t.after_cos_s < min_after:
+        _fail(f"run.after_cos_s = {run_t.after_cos_s!r}: expected a number in [{min_after:g}, 30] (1.75 s + two "
+              f"log intervals)")
+    run = RunSpec(**{f.name: getattr(run_t, f.name) for f in dataclasses.fields(RunSpec)})
 
-    mem = _table(cfg, "memory", {"after_cos_s"})
-    lengths_s = mem.get("after_cos_s", [])
-    if not isinstance(lengths_s, list):
-        _fail(f"memory.after_cos_s = {lengths_s!r}: expected a list of maneuver lengths after COS, s")
-    lengths_s = [_number(x, "memory.after_cos_s", min_after, 60.0) for x in lengths_s]
+    lengths_s = list(read_table(Memory, cfg, "memory").after_cos_s)
+    for x in lengths_s:
+        if x < min_after:
+            _fail(f"memory.after_cos_s = {lengths_s!r}: expected lengths in [{min_after:g}, 60] s")
 
-    gc = _table(cfg, "gradient_check", {"enabled", "amplitude_deg", "mu_road", "speed_kmh", "rel_step"})
+    gc = read_table(GradientCheck, cfg, "gradient_check")
     gradient_check = None
-    if gc.get("enabled", False) is not False:
-        if gc["enabled"] is not True:
-            _fail(f"gradient_check.enabled = {gc['enabled']!r}: expected true or false")
-        gradient_check = dict(
-            amplitude_deg=_number(gc.get("amplitude_deg", 120.0), "gradient_check.amplitude_deg", 1.0, 300.0),
-            mu_road=_number(gc.get("mu_road", 0.9), "gradient_check.mu_road", 0.05, 1.2),
-            speed_kmh=_number(gc.get("speed_kmh", 80.0), "gradient_check.speed_kmh", 20.0, 150.0),
-            rel_step=_number(gc.get("rel_step", 1e-4), "gradient_check.rel_step", 1e-8, 1e-1))
+    if gc.enabled:
+        gradient_check = {k: v for k, v in vars(gc).items() if k != "enabled"}
 
     return TuneConfig(name=name, path=os.path.abspath(path), base=base, designs=designs, box=box,
-                      maneuvers=maneuvers, holdout=holdout, loss=loss, optimizer=opt, run=run, identify=identify,
-                      rs_budget=rs_budget, rs_seed=rs_seed, memory_after_cos_s=lengths_s,
+                      maneuvers=maneuvers, holdout=holdout, loss=loss, optimizer=opt, run=run,
+                      identify=run_t.identify, rs_budget=rs.budget, rs_seed=rs.seed, memory_after_cos_s=lengths_s,
                       gradient_check=gradient_check, raw=cfg)
 
 

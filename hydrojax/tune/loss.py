@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import fmvss126 as fm
+from ..configs import divides_second, option
 from ..scenarios import sine_with_dwell
 from ..simulate import Trajectory, trajectory
 from ..units import DEG, KMH
@@ -118,19 +119,25 @@ def maneuver_grid(amplitude_deg, direction=(1.0, -1.0), mu_road=(0.9,), speed_km
     return Maneuvers(amplitude_deg=a, direction=d, mu_road=m, speed_kmh=v)
 
 
+_POSITIVE = (lambda v: v > 0.0, "a number > 0")
+
+
 @dataclasses.dataclass(frozen=True)
 class LossSpec:
-    """Weights of the terms (:data:`TERMS`) and the widths of the smooth surrogates; hashable (a static argument)."""
-    weights: tuple = (("yaw_error", 1.0), ("side_slip", 10.0))
-    tau_peak: float = 0.02        # rad/s: log-sum-exp temperature of the soft peak (over-estimate <= tau log n)
-    tau_ratio: float = 0.03       # softplus width of the yaw-ratio margins
-    margin_ratio: float = 0.05    # the margins start to bite this far below the limits (0.30, 0.15)
-    tau_disp: float = 0.05        # m
-    margin_disp: float = 0.1      # m
-    peak_floor: float = 0.05      # rad/s: the soft peak never divides by less
-    tau_beta: float = 0.005       # rad: log-sum-exp temperature of the side-slip peak
-    cap: float = 0.0              # robust loss per run, cap tanh(loss/cap): a spun-out run (chaotic, no gain in
-                                  # the box recovers it) adds a near-constant instead of noise; 0: off
+    """``[loss]``: the widths of the smooth surrogates, and ``[loss.weights]`` the weights of the terms
+    (``hydrojax.tune.loss.TERMS``); hashable (a static argument)."""
+    weights: tuple = option((("yaw_error", 1.0), ("side_slip", 10.0)),
+                         f"[loss.weights]: term = weight >= 0, at least one > 0 (terms: {', '.join(TERMS)})")
+    tau_peak: float = option(0.02, "rad/s: log-sum-exp temperature of the soft peak (over-estimate <= tau log n)",
+                          rule=_POSITIVE)
+    tau_ratio: float = option(0.03, "softplus width of the yaw-ratio margins", rule=_POSITIVE)
+    margin_ratio: float = option(0.05, "the margins start to bite this far below the limits (0.30, 0.15)", lo=0.0)
+    tau_disp: float = option(0.05, "m: softplus width of the lateral-displacement margin", rule=_POSITIVE)
+    margin_disp: float = option(0.1, "m: its margin", lo=0.0)
+    peak_floor: float = option(0.05, "rad/s: the soft peak never divides by less", rule=_POSITIVE)
+    tau_beta: float = option(0.005, "rad: log-sum-exp temperature of the side-slip peak", rule=_POSITIVE)
+    cap: float = option(0.0, "robust loss per run, cap tanh(loss/cap): a spun-out run (chaotic, no gain in the box "
+                          "recovers it) adds a near-constant instead of noise; 0: off", lo=0.0)
 
     @property
     def weight(self) -> dict:
@@ -139,16 +146,21 @@ class LossSpec:
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """Static settings of the simulated maneuvers (one compiled program per RunSpec and batch shape)."""
-    dt: float = 0.01
-    log_every: float = 0.05
-    after_cos_s: float = 2.0
-    lead_s: float = 1.0
-    driver: str = "coast"
-    soc0: float = 0.6
-    reference_deg: float = 28.5
-    dtype: str = "float32"
-    checkpoint: bool = True
+    """``[run]``: static settings of the simulated maneuvers (one compiled program per RunSpec and batch shape)."""
+    dt: float = option(0.01, "the step", lo=1e-4, hi=0.05, unit="s", rule=(divides_second, "a step that divides one "
+                                                                                        "second"))
+    log_every: float = option(0.05, "the log interval (a multiple of dt that divides one second)", hi=1.0, unit="s")
+    after_cos_s: float = option(2.0, "the run's length after the completion of steer (at least 1.75 s + two log "
+                                  "intervals, so the COS + 1.75 s sample is logged)", hi=30.0, unit="s")
+    lead_s: float = option(1.0, "straight running before the steer", lo=0.2, hi=5.0, unit="s")
+    driver: str = option("coast", "coast (FMVSS 126 S7.9: the steer starts coasting), hold (the paper's) or speed_pi",
+                      choices=("coast", "hold", "speed_pi"))
+    soc0: float = option(0.6, "the accumulator's starting state of charge", lo=0.0, hi=1.0)
+    reference_deg: float = option(28.5, "A, the handwheel angle of 0.3 g in the slowly increasing steer (deg), when "
+                                     "not identified", lo=1.0, hi=100.0)
+    dtype: str = option("float32", "the floating-point type", choices=("float32", "float64"))
+    checkpoint: bool = option(True, "rematerialise each block in reverse mode (gradient memory grows with blocks, not "
+                                 "steps)")
 
     def scenario(self):
         return sine_with_dwell(40.0, 1.0, soc0=self.soc0, lead_s=self.lead_s, after_cos_s=self.after_cos_s,

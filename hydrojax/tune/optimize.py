@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..configs import option
 from .loss import GainBox, LossSpec, Maneuvers, RunSpec, make_functions
 
 __all__ = ["OptimSpec", "Tuner", "TuneResult", "SearchResult"]
@@ -23,16 +24,18 @@ __all__ = ["OptimSpec", "Tuner", "TuneResult", "SearchResult"]
 
 @dataclasses.dataclass(frozen=True)
 class OptimSpec:
-    method: str = "adam"          # adam | sgd (with momentum 0.9)
-    learning_rate: float = 0.1    # in z, the sigmoid coordinate of the box
-    max_iter: int = 40
-    rtol: float = 1e-3            # stop when the best loss improved by less than rtol (relative) ...
-    patience: int = 5             # ... over the last `patience` iterations
-    clip: float = 1.0             # bound on each run's gradient norm in z (spinning runs give huge gradients); 0: off
-    seed: int = 0
-    init_jitter: float = 0.0      # std of a seeded perturbation of the start point in z
-    screen: int = 0               # forward-evaluate this many seeded Latin-hypercube points of the box first and
-                                  # start from the best of them and the design's own gains (0: start from the latter)
+    """``[optimizer]``: the gradient descent on the gains (in z, the sigmoid coordinate of their box)."""
+    method: str = option("adam", "adam, or sgd (with momentum 0.9)", choices=("adam", "sgd"))
+    learning_rate: float = option(0.1, "in z", lo=1e-6, hi=10.0)
+    max_iter: int = option(40, "iterations at most", lo=1)
+    rtol: float = option(1e-3, "stop when the best loss improved by less than rtol (relative) ...", lo=0.0, hi=1.0)
+    patience: int = option(5, "... over the last patience iterations", lo=1)
+    clip: float = option(1.0, "bound on each run's gradient norm in z (spinning runs give huge gradients); 0: off",
+                         lo=0.0)
+    seed: int = option(0, "the seed of the jitter and the screen", lo=0)
+    init_jitter: float = option(0.0, "std of a seeded perturbation of the start point in z", lo=0.0, hi=10.0)
+    screen: int = option(0, "forward-evaluate this many seeded Latin-hypercube points of the box first and start "
+                            "from the best of them and the design's own gains (0: from the latter)", lo=0)
 
 
 def _optimizer(opt: OptimSpec):
