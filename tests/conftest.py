@@ -43,16 +43,40 @@ if _COMPILE_LOG:
     _seconds = {"/jax/core/compile/backend_compile_duration": 0.0, "/jax/core/compile/jaxpr_trace_duration": 0.0}
     _counts = {"compiles": 0}
 
+    # ... and FILE.programs one row per program XLA compiled (test, function, a key of its signature and x64 mode,
+    # compile s, the signature's start), to find the tests that compile the same program twice
+    import hashlib
+    import logging
+
+    jax.config.update("jax_log_compiles", True)
+    _current = {"test": "", "program": None}
+
+    class _Programs(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            if msg.startswith("Compiling "):
+                key = hashlib.sha1(f"{msg}{jax.config.jax_enable_x64}".encode()).hexdigest()[:12]
+                _current["program"] = (msg.split(" ")[1], key, f"x64={jax.config.jax_enable_x64}",
+                                       " ".join(msg.split())[:300])
+
+    logging.getLogger("jax").addHandler(_Programs())
+
     def _listen(event, duration, **_):
         if event in _seconds:
             _seconds[event] += duration
             _counts["compiles"] += event.endswith("backend_compile_duration") and duration > 0.5
+        if event.endswith("backend_compile_duration") and _current["program"]:
+            name, key, x64, sig = _current["program"]
+            with open(_COMPILE_LOG + ".programs", "a") as f:
+                f.write(f"{_current['test']}\t{name}\t{key}\t{x64}\t{duration:.2f}\t{sig}\n")
+            _current["program"] = None
 
     monitoring.register_event_duration_secs_listener(_listen)
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
         before, n0, t0 = dict(_seconds), _counts["compiles"], time.perf_counter()
+        _current["test"] = item.nodeid
         yield
         compile_s, trace_s = (_seconds[k] - before[k] for k in _seconds)
         with open(_COMPILE_LOG, "a") as f:
