@@ -304,7 +304,7 @@ def test_sweep_tunes_each_design_when_asked(tmp_path, cycles, capsys):
     bad = write_cfg(tmp_path, cycles, name="bad.toml", **{"[run]": "[tune]\nconfig = \"nope.toml\"\n[run]"})
     assert main([bad, "--out", str(tmp_path / "bad")]) == 2 and "tune.config" in capsys.readouterr().err
     cfg = write_cfg(tmp_path, cycles, **{"[run]": f"[tune]\nconfig = \"{os.path.abspath(smoke)}\"\n[run]",
-                                         "samples = 3": "samples = 1", "chunk = 4": "chunk = 2"})
+                                         "samples = 3": "samples = 1"})
     df, _ = run_sweep(load_config(cfg), str(tmp_path / "out"), progress=None)
     designs = df[df["kind"] == "design"]
     assert len(designs) == 2 and set(designs["status"]) == {"ok"}

@@ -41,19 +41,6 @@ def test_maneuver_grid_crosses_every_list_and_pads_to_a_fixed_batch():
 
 
 @pytest.mark.slow
-def test_gradient_matches_central_differences_in_float64_on_a_full_sine_with_dwell():
-    """The shipped loss (every term, the log-sum-exp peak and softplus margins) w.r.t. the five tuned VSC leaves, on
-    a whole 120 deg sine with dwell (4.93 s, 493 steps, mu 0.9): reverse mode through the checkpointed scan against
-    central differences with a relative step of 1e-4. Tolerance 1e-3 relative (measured ~1e-6 on the integrals;
-    the soft peak's max over samples adds a little curvature)."""
-    from hydrojax.tune.run import gradient_check
-    cfg = load_config(VSC)
-    check = gradient_check(cfg, hj.paper_design(), 28.5, amplitude_deg=120.0, mu_road=0.9, rel_step=1e-4)
-    assert np.all(np.isfinite(check["autodiff"])) and np.all(np.abs(check["autodiff"]) > 0.0)
-    assert check["max_rel_error"] < 1e-3, check
-
-
-@pytest.mark.slow
 def test_smoke_command_tunes_two_designs_at_once_and_writes_an_includable_gains_toml(tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main([SMOKE, "--out", str(out)]) == 0
@@ -100,6 +87,19 @@ def test_smoke_command_tunes_two_designs_at_once_and_writes_an_includable_gains_
     from hydrojax.tune import tune_designs
     df = tune_designs(cfg, d)
     np.testing.assert_allclose(df[list(cfg.box.paths)].to_numpy(), tuned, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_gradient_matches_central_differences_in_float64_on_a_full_sine_with_dwell():
+    """The shipped loss (every term, the log-sum-exp peak and softplus margins) w.r.t. the five tuned VSC leaves, on
+    a whole 120 deg sine with dwell (4.93 s, 493 steps, mu 0.9): reverse mode through the checkpointed scan against
+    central differences with a relative step of 1e-4. Tolerance 1e-3 relative (measured ~1e-6 on the integrals;
+    the soft peak's max over samples adds a little curvature)."""
+    from hydrojax.tune.run import gradient_check
+    cfg = load_config(VSC)
+    check = gradient_check(cfg, hj.paper_design(), 28.5, amplitude_deg=120.0, mu_road=0.9, rel_step=1e-4)
+    assert np.all(np.isfinite(check["autodiff"])) and np.all(np.abs(check["autodiff"]) > 0.0)
+    assert check["max_rel_error"] < 1e-3, check
 
 
 BAD = [

@@ -8,6 +8,7 @@ the loop ends when every design has stopped or at ``max_iter``. The returned gai
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import time
 
@@ -71,6 +72,17 @@ class SearchResult:
     call_s: np.ndarray           # (budget,) wall time of each batch evaluation
 
 
+def _at_precision(fn, x64: bool):
+    """``fn`` called in JAX's 64-bit mode or not, as the run's dtype asks (as a sweep runs its chunks): a float32
+    tuning is then one program whoever calls it (the command, a sweep's per-design tuning, a test suite that enables
+    float64)."""
+    @functools.wraps(fn)
+    def call(*args):
+        with jax.enable_x64(x64):
+            return fn(*args)
+    return call
+
+
 class Tuner:
     """The compiled forward and gradient of a tuning batch, for designs stacked along a leading axis (D).
 
@@ -80,9 +92,10 @@ class Tuner:
     def __init__(self, box: GainBox, run: RunSpec, spec: LossSpec, opt: OptimSpec = OptimSpec()):
         self.box, self.run, self.spec, self.opt = box, run, spec, opt
         self.dtype = jnp.dtype(run.dtype)
-        self.forward, self.gradient = make_functions(box, run, spec)
+        at_precision = functools.partial(_at_precision, x64=self.dtype == jnp.float64)
+        self.forward, self.gradient = map(at_precision, make_functions(box, run, spec))
         self.tx = _optimizer(opt)
-        self._update = jax.jit(jax.vmap(self._update_one))
+        self._update = at_precision(jax.jit(jax.vmap(self._update_one)))
         self.sim_counts = dict(forward_runs=0, gradient_runs=0)
 
     # -- one design's update from its per-run losses and gradients (vmapped over designs)
