@@ -55,7 +55,7 @@ from . import bench_fastsim
 from .numerics import cast_floats
 from .scenarios import drive_cycle
 from .devices import use_host_devices
-from .cycles import load_cycle
+from .io.cycles import load_cycle
 from .sweep.config import load_config
 from .sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
 from .sweep.runner import n_chunks, spec_text, task_rows

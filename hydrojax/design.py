@@ -21,6 +21,7 @@ import numpy as np
 from . import vehicle as veh
 from .components import chassis as ch
 from .components import engine as eng
+from .components import engine_map
 from .components import gas_accumulator as gas
 from .components import line as ln
 from .components import mass as ms
@@ -30,7 +31,8 @@ from .control.allocation import AllocationParams
 from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
-from .cycles import SHIPPED_CYCLES, load_cycle
+from .io.cycles import SHIPPED_CYCLES, load_cycle
+from .io.engine_maps import load_maps
 from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
@@ -74,6 +76,13 @@ def _default_pump():
     return pm.pump_motor_params("pourmovahed_uw", displacement=125.0 * CC)
 
 
+def engine_from_files(fuel_map=None, wot=None) -> eng.EngineParams:
+    """The engine of the shipped V8 maps, or of a user's CSV maps (paths, :mod:`hydrojax.io.engine_maps`; the
+    engine is then named after the fuel map's file)."""
+    table, curve, name = load_maps(fuel_map, wot)
+    return engine_map.engine_params(table, curve, **({} if name is None else {"name": name}))
+
+
 def _factory(fn):
     return dataclasses.field(default_factory=fn)
 
@@ -91,7 +100,7 @@ class Design:
     ``design.get("accumulator.volume")`` and ``design.replace(**{"accumulator.volume": 0.1})`` work by dotted path.
     """
     vehicle: veh.VehicleParams = _factory(_default_vehicle)
-    engine: eng.EngineParams = _factory(eng.engine_params)
+    engine: eng.EngineParams = _factory(engine_from_files)
     pump: pm.PumpMotorParams = _factory(_default_pump)
     wheel_pm: pm.PumpMotorParams = _factory(_default_wheel_pm)
     accumulator: gas.GasParams = _factory(gas.GasParams)

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fmvss126 as fm
-from .cycles import load_cycle
+from .io.cycles import load_cycle
 from .params import pytree_dataclass, state, static
 from .models.base import FULL, STRAIGHT, Groups
 from .units import DEG, KMH, MPH

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hydrojax.cycles import CycleError, load_cycle
+from hydrojax.io.cycles import CycleError, load_cycle
 from hydrojax.metrics import combined, label_city, label_highway, mpg, trace_errors, trace_tolerance_band
 from hydrojax.units import MILE, MPH
 

@@ -20,7 +20,7 @@ import pytest
 import cloudpickle  # a dependency of distributed; dask is in the test extra, so a missing one fails loudly
 from distributed import Client, LocalCluster
 
-from hydrojax.cycles import load_cycle
+from hydrojax.io.cycles import load_cycle
 from hydrojax.sweep.__main__ import main
 from hydrojax.sweep.config import load_config
 from hydrojax.sweep.executors import DaskExecutor, worker_env

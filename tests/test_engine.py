@@ -11,9 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import datafiles
 from hydrojax.components import engine as E
+from hydrojax.components.engine_map import engine_params, iso_power_defect, min_bsfc
 from hydrojax.datagen import engine_map
+from hydrojax.design import engine_from_files
+from hydrojax.io import engine_maps
+from hydrojax.io import package as datafiles
 from hydrojax.tables import interp, make_table
 from hydrojax.units import CC, MPA, RPM
 
@@ -29,7 +32,7 @@ table_interp = jax.jit(interp)
 
 @pytest.fixture(scope="module")
 def p():
-    return E.engine_params()
+    return engine_from_files()
 
 
 def _fine_speeds(p, top=None, step_rpm=0.25):
@@ -75,7 +78,7 @@ def test_map_reproduces_the_willans_model(p):
 
 
 def test_min_bsfc_and_line_points_match_spec(p):
-    bsfc, w, t = E.min_bsfc(p)
+    bsfc, w, t = min_bsfc(p)
     # SPEC §3.1: "near 246 g/kWh" (we get 247.1 at LHV 42.9 MJ/kg; the SPEC's LHV range alone moves it +-0.7 %).
     assert 244.0 < bsfc * 3.6e9 < 249.0
     for power, rpm_spec, nm_spec in ((45e3, 1575.0, 273.0), (100e3, 2850.0, 335.0)):
@@ -87,9 +90,9 @@ def test_min_bsfc_and_line_points_match_spec(p):
 
 
 def test_loaders_accept_shipped_files_and_reject_bad_ones(tmp_path, p):
-    m = E.load_map_csv(datafiles.data_file(E.DEFAULT_MAP))
+    m = engine_maps.load_map_csv(datafiles.data_file(engine_maps.DEFAULT_MAP))
     np.testing.assert_array_equal(np.asarray(m.values), np.asarray(p.fuel_map.values))
-    good = datafiles.read_text(E.DEFAULT_MAP).splitlines()
+    good = datafiles.read_text(engine_maps.DEFAULT_MAP).splitlines()
 
     def write(lines, name="m.csv"):
         f = tmp_path / name
@@ -106,11 +109,11 @@ def test_loaders_accept_shipped_files_and_reject_bad_ones(tmp_path, p):
     }
     for label, (lines, message) in cases.items():
         with pytest.raises(ValueError, match=message):
-            E.load_map_csv(write(lines, f"{label}.csv"))
+            engine_maps.load_map_csv(write(lines, f"{label}.csv"))
     with pytest.raises(ValueError, match="torque must be > 0"):
-        E.load_wot_csv(write(["speed_rpm,torque_Nm", "500,100", "750,0", "1000,50"], "wot.csv"))
+        engine_maps.load_wot_csv(write(["speed_rpm,torque_Nm", "500,100", "750,0", "1000,50"], "wot.csv"))
     # A user map passed by path gives the same engine as the shipped one.
-    user = E.engine_params(write(good, "user.csv"))
+    user = engine_from_files(write(good, "user.csv"))
     np.testing.assert_allclose(np.asarray(user.line_speed.values), np.asarray(p.line_speed.values), rtol=1e-12)
     assert user.name == "user"
 
@@ -133,13 +136,13 @@ def test_min_bsfc_line_is_minimal(p):
 def test_fuel_is_unimodal_along_iso_power_curves(p):
     # The operating point's clipping is exact only for unimodal iso-power fuel. Bilinear interpolation of the convex
     # Willans surface leaves ripples of measured relative size 3.5e-6; a real second valley would be >~1e-3.
-    assert E.iso_power_defect(p) < 1e-4
+    assert iso_power_defect(p) < 1e-4
     # ... and the check can fail: a 5 % fuel bump in the valley at 45 kW makes it bimodal, and construction warns.
     W, T = np.meshgrid(p.fuel_map.axis(0), p.fuel_map.axis(1), indexing="ij")
     bump = 1.0 + 0.05 * np.exp(-(((W - 1900 * RPM) / (60 * RPM)) ** 2) - ((T * W - 45e3) / 4e3) ** 2)
     bumpy = make_table([p.fuel_map.axis(0), p.fuel_map.axis(1)], np.asarray(p.fuel_map.values) * bump)
     with pytest.warns(UserWarning, match="not unimodal"):
-        E.engine_params(bumpy)
+        engine_params(bumpy, p.wot)
 
 
 @pytest.mark.parametrize("dp", PRESSURES)

@@ -12,8 +12,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parent.parent / "hydrojax"
 
 # README "Layout": each floor may import from its own floor and the floors below it, never above.
 LAYERS = [
-    ["version", "units", "devices", "params", "numerics", "tables", "datafiles", "fileio", "configs", "cycles",
-     "metrics", "fmvss126"],
+    ["version", "units", "devices", "params", "numerics", "tables", "io", "fileio", "configs", "metrics",
+     "fmvss126"],
     ["components"],
     ["control", "vehicle"],
     ["design"],
@@ -159,3 +159,28 @@ def test_the_readme_documents_the_same_layers():
     for (number, text), names in zip(floors, LAYERS):
         for name in filter(None, names):
             assert re.search(rf"[`/]{name}[`/]", text), f"README's Layout floor {number} does not name {name}"
+
+
+_NO_READS = """
+import pathlib, pkgutil, importlib, sys
+data = []
+sys.addaudithook(lambda event, args: event == "open" and isinstance(args[0], str) and
+                 pathlib.Path(args[0]).suffix in {".csv", ".json", ".tir", ".toml", ".md", ".txt"} and
+                 data.append(args[0]))
+import hydrojax
+for m in pkgutil.walk_packages(hydrojax.__path__, "hydrojax."):
+    if not m.name.endswith("__main__") and m.name not in ("hydrojax.bench_fastsim",):
+        importlib.import_module(m.name)
+print(repr(data))
+"""
+
+
+def test_importing_any_module_reads_no_file():
+    """Every module of the package imported (the CLIs' __main__ aside; bench_fastsim needs the optional FASTSim):
+    no data file (CSV, JSON, .tir, TOML, text) is opened, so an import is fast and cannot fail on a missing file.
+    The audit hook sees every open, by Python or by a library."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", _NO_READS], capture_output=True, text=True, check=True,
+                         cwd=PACKAGE.parent)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hydrojax.components import pump_motor as pm
-from hydrojax.datafiles import data_file, read_text
+from hydrojax.io.package import data_file, read_text
 from hydrojax.datagen import pump_motor_tables as gen
 from hydrojax.units import CC, MPA, RPM
 from tests.helpers import assert_vmap_equals_loop, cast, stack

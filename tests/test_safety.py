@@ -433,7 +433,7 @@ def _unreadable(monkeypatch, module, path):
                                   "bench corrupt json", "parameters foreign", "configs foreign", "components foreign",
                                   "paper foreign"])
 def test_every_cli_answers_a_missing_or_unreadable_input_with_one_message(tmp_path, capsys, monkeypatch, case):
-    from hydrojax import cycles
+    from hydrojax.io import cycles
     from hydrojax import configs as config      # where every config file is read
     cli, what = case.split(" ", 1)
     keep = tmp_path / "keep"                      # what must be left as it was

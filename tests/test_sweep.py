@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from hydrojax import fmvss126 as fm
-from hydrojax.cycles import load_cycle
+from hydrojax.io.cycles import load_cycle
 from hydrojax.simulate import TRACE_COUNT
 from hydrojax.sweep import sensitivity
 from hydrojax.sweep.__main__ import main

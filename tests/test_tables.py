@@ -81,7 +81,7 @@ def test_every_data_file_is_package_data_and_readable_through_importlib_resource
     import pathlib
     import tomllib
 
-    from hydrojax.datafiles import data_file
+    from hydrojax.io.package import data_file
 
     root = pathlib.Path(__file__).resolve().parents[1]
     globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["hydrojax"]

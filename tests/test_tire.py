@@ -35,6 +35,8 @@ def test_params_from_file_and_defaults(p):
     for name in tire._COEFS:
         assert getattr(p, name) == coef[name]
         assert getattr(TireParams(), name) == coef[name]          # class defaults are the file's values
+    assert set(tire.SHIPPED) == set(tire._COEFS) | {"UNLOADED_RADIUS"}     # the defaults are written, not read
+    assert TireParams().unloaded_radius == coef["UNLOADED_RADIUS"]
     assert p.unloaded_radius == coef["UNLOADED_RADIUS"] and p.radius == 0.39 and p.mu_road == 0.9
     assert abs(p.fz_nominal - 8897.08) < 0.01                      # m*g/4 at 3629 kg
     assert tire_params_from_json(mu_road=0.5).mu_road == 0.5

@@ -6,7 +6,7 @@ import pytest
 
 import hydrojax as hj
 from hydrojax.simulate import TRACE_COUNT
-from hydrojax.cycles import CycleError
+from hydrojax.io.cycles import CycleError
 from hydrojax.design import resolve
 from hydrojax.units import CC
 

@@ -5,13 +5,15 @@ What it models:
 - **Fuel**: a fuel-rate map (kg/s inside the code, g/s in the CSV) over (speed rad/s, brake torque N m) on a regular
   grid, bilinear (:func:`fuel_rate`); zero when off. BSFC is never tabulated (infinite at zero torque).
 - **WOT**: a wide-open-throttle torque curve over speed (regular grid, linear). Its power ``omega*WOT(omega)`` must rise
-  to one maximum (rated) and fall after it; :func:`engine_params` checks this, because the operating point relies on it.
+  to one maximum (rated) and fall after it; ``engine_map.engine_params`` checks this, because the operating point
+  relies on it.
 - **Min-BSFC line**: for each power, the speed/torque with least fuel among ``idle <= omega <= WOT end``,
-  ``T <= WOT(omega)``. Derived once per map at construction (:func:`derive_line`, numpy brute force over a 1 rpm grid at
-  every power node), stored as three 1-D tables over power (speed, torque, fuel rate).
+  ``T <= WOT(omega)``. Derived once per map at construction (``engine_map.derive_line``, numpy brute force over a
+  1 rpm grid at every power node), stored as three 1-D tables over power (speed, torque, fuel rate).
 - **Operating point** (hot path, :func:`operating_point`): the line point for the commanded power, subject to what the
   pump absorbs now (``T <= t_pump_max``, ``omega <= omega_max``) and WOT. Structure used instead of a search: along an
-  iso-power curve the fuel rate is unimodal in speed (checked on the map by the tests and by :func:`iso_power_defect`),
+  iso-power curve the fuel rate is unimodal in speed (checked on the map by the tests and by
+  ``engine_map.iso_power_defect``),
   and the speeds at which power P is feasible form one interval ``[P/t_pump_max, omega_cap]`` intersected with the WOT
   window that already contains the line point (because WOT power is unimodal). So the least-fuel feasible point is the
   line speed clipped to ``[P/t_pump_max, omega_cap]``. Where P itself is infeasible, P is first cut to
@@ -58,32 +60,23 @@ unchanged for existing callers). Minimum on/off times (``min_on_time`` 2 s, ``mi
 
 Simplifications: the spin-up at a start is instantaneous (the speed jumps to idle); the crank delay is a pure delay
 (no torque, then the commanded torque at once, no ramp); torque has no lag; the line is derived once per map and
-idle speed (:func:`rederive` after changing either).
+idle speed (``engine_map.rederive`` after changing either). The maps are read by :mod:`hydrojax.io.engine_maps`
+and prepared by :mod:`hydrojax.components.engine_map` (numpy, once per design); this module is the traced part.
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import math
-import os
-import warnings
 
 import jax.numpy as jnp
-import numpy as np
 
-from ..datafiles import data_file
 from ..params import param, pytree_dataclass, state, static
-from ..tables import RegularTable, interp, make_table
+from ..tables import RegularTable, interp
 from ..units import RPM
 
-__all__ = ["DEFAULT_MAP", "DEFAULT_WOT", "EngineParams", "EngineState", "engine_params", "rederive",
-           "load_map_csv", "load_wot_csv", "derive_line", "min_bsfc", "iso_power_defect", "init_state",
-           "wot_torque", "pump_limits", "max_power", "operating_point", "fuel_rate", "shaft_torque",
-           "speed_control", "speed_step", "on_off_step", "start_cost", "cranking", "firing"]
-
-DEFAULT_MAP = "engine/v8_4p6_fuel_map.csv"
-DEFAULT_WOT = "engine/v8_4p6_wot.csv"
+__all__ = ["EngineParams", "EngineState", "init_state", "wot_torque", "pump_limits", "max_power", "operating_point",
+           "fuel_rate", "shaft_torque", "speed_control", "speed_step", "on_off_step", "start_cost", "cranking",
+           "firing"]
 
 _TINY_TORQUE = 1e-3     # N m: floor of divisions by a pump torque (t_pump_max, torque_per_x may be 0 at dp = 0)
 _TINY_SLOPE = 1e-9      # N m / (rad/s): a WOT segment flatter than this has no crossing or vertex
@@ -156,247 +149,6 @@ class EngineState:
     on: jnp.ndarray = state("on/off latch, 0.0 or 1.0", "-")
     t_switch: jnp.ndarray = state("time in the current on/off mode (dt on the step of a switch), saturating at "
                                   "max(min_on, min_off, crank_time + 1 s)", "s")
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Loading and construction (numpy, once per design)
-# ----------------------------------------------------------------------------------------------------------------
-
-def _read_rows(path, kind: str, columns: tuple[str, ...]) -> tuple[str, np.ndarray]:
-    """Rows of the named numeric columns from a CSV (str/PathLike or importlib Traversable); errors name the file."""
-    if hasattr(path, "read_text") and not isinstance(path, (str, os.PathLike)):
-        text, label = path.read_text(encoding="utf-8"), str(path)
-    else:
-        with open(path, encoding="utf-8") as f:
-            text, label = f.read(), os.fspath(path)
-    reader = csv.reader(io.StringIO(text))
-    try:
-        header = [h.strip() for h in next(reader)]
-    except StopIteration:
-        raise ValueError(f"{kind} {label}: file is empty") from None
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise ValueError(f"{kind} {label}: missing column(s) {missing}; found {header}, expected {list(columns)}")
-    idx = [header.index(c) for c in columns]
-    rows = []
-    for lineno, row in enumerate(reader, start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        try:
-            rows.append([float(row[i]) for i in idx])
-        except (ValueError, IndexError):
-            raise ValueError(f"{kind} {label}: line {lineno}: cannot read numbers from {row!r}") from None
-    if not rows:
-        raise ValueError(f"{kind} {label}: no data rows")
-    data = np.asarray(rows, dtype=np.float64)
-    bad = ~np.isfinite(data)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise ValueError(f"{kind} {label}: non-finite value in column {columns[c]!r} at data row {r + 1} "
-                         f"(line {r + 2})")
-    return label, data
-
-
-def _regular_axis(values, kind, label, name, min_points=2):
-    axis = np.unique(values)
-    if len(axis) < min_points:
-        raise ValueError(f"{kind} {label}: {name} axis needs at least {min_points} distinct values, got {len(axis)}")
-    d = np.diff(axis)
-    if not np.allclose(d, d[0], rtol=1e-6, atol=0.0):
-        raise ValueError(f"{kind} {label}: {name} axis is not evenly spaced (steps from {d.min():g} to {d.max():g}); "
-                         f"a regular grid is required")
-    return axis
-
-
-def load_map_csv(path) -> RegularTable:
-    """Fuel map from a CSV with columns ``speed_rpm, torque_Nm, fuel_g_per_s`` (one row per grid point, any order).
-
-    Checks: a complete regular grid (every speed with every torque, once), finite values, nonnegative fuel; each error
-    names the file and the problem. Returns the table in SI: kg/s over (rad/s, N m).
-    """
-    kind = "fuel map"
-    label, data = _read_rows(path, kind, ("speed_rpm", "torque_Nm", "fuel_g_per_s"))
-    speeds = _regular_axis(data[:, 0], kind, label, "speed_rpm")
-    torques = _regular_axis(data[:, 1], kind, label, "torque_Nm")
-    neg = data[:, 2] < 0.0
-    if neg.any():
-        r = int(np.argmax(neg))
-        raise ValueError(f"{kind} {label}: negative fuel rate {data[r, 2]:g} g/s at {data[r, 0]:g} rpm, "
-                         f"{data[r, 1]:g} N m (data row {r + 1})")
-    i = np.searchsorted(speeds, data[:, 0])
-    j = np.searchsorted(torques, data[:, 1])
-    count = np.zeros((len(speeds), len(torques)), dtype=np.int64)
-    np.add.at(count, (i, j), 1)
-    if (count > 1).any():
-        a, b = np.argwhere(count > 1)[0]
-        raise ValueError(f"{kind} {label}: duplicate grid point ({speeds[a]:g} rpm, {torques[b]:g} N m)")
-    if (count == 0).any():
-        a, b = np.argwhere(count == 0)[0]
-        raise ValueError(f"{kind} {label}: incomplete grid: {int((count == 0).sum())} of {count.size} "
-                         f"(speed, torque) points missing, e.g. ({speeds[a]:g} rpm, {torques[b]:g} N m)")
-    fuel = np.empty_like(count, dtype=np.float64)
-    fuel[i, j] = data[:, 2] * 1e-3     # g/s -> kg/s
-    return make_table([speeds * RPM, torques], fuel)
-
-
-def load_wot_csv(path) -> RegularTable:
-    """WOT curve from a CSV with columns ``speed_rpm, torque_Nm`` on an evenly spaced speed grid, torque > 0.
-
-    Returns N m over rad/s.
-    """
-    kind = "WOT curve"
-    label, data = _read_rows(path, kind, ("speed_rpm", "torque_Nm"))
-    order = np.argsort(data[:, 0])
-    data = data[order]
-    if len(np.unique(data[:, 0])) != len(data):
-        raise ValueError(f"{kind} {label}: duplicate speeds")
-    _regular_axis(data[:, 0], kind, label, "speed_rpm")
-    if (data[:, 1] <= 0.0).any():
-        r = int(np.argmax(data[:, 1] <= 0.0))
-        raise ValueError(f"{kind} {label}: torque must be > 0, got {data[r, 1]:g} N m at {data[r, 0]:g} rpm")
-    return make_table([data[:, 0] * RPM], data[:, 1])
-
-
-def _interp_np(table: RegularTable, *coords):
-    """numpy float64 twin of :func:`hydrojax.tables.interp` (construction-time brute force)."""
-    values = np.asarray(table.values, dtype=np.float64)
-    coords = np.broadcast_arrays(*[np.asarray(c, dtype=np.float64) for c in coords])
-    idx, frac = [], []
-    for k, c in enumerate(coords):
-        n = values.shape[k]
-        s = np.clip((c - table.origin[k]) / table.step[k], 0.0, n - 1.0)
-        i = np.clip(np.floor(s), 0, n - 2).astype(np.int64)
-        idx.append(i)
-        frac.append(s - i)
-    out = np.zeros(coords[0].shape)
-    for corner in np.ndindex(*(2,) * len(coords)):
-        w = 1.0
-        for k, bit in enumerate(corner):
-            w = w * (frac[k] if bit else 1.0 - frac[k])
-        out = out + w * values[tuple(i + bit for i, bit in zip(idx, corner))]
-    return out
-
-
-def _speed_end(wot: RegularTable) -> float:
-    """Highest engine speed (rad/s): the end of the WOT curve (checked to lie inside the map)."""
-    return float(wot.axis(0)[-1])
-
-
-def _check_maps(fuel_map: RegularTable, wot: RegularTable, omega_idle: float):
-    ms, mt, ws = fuel_map.axis(0), fuel_map.axis(1), wot.axis(0)
-    tol = 1e-9 * ms[-1]
-    if ws[-1] > ms[-1] + tol or omega_idle < ms[0] - tol:
-        raise ValueError(f"engine maps: the WOT speed range up to {ws[-1] / RPM:.0f} rpm and idle "
-                         f"{omega_idle / RPM:.0f} rpm must lie inside the fuel map's {ms[0] / RPM:.0f}-"
-                         f"{ms[-1] / RPM:.0f} rpm")
-    if np.max(np.asarray(wot.values)) > mt[-1] + 1e-9:
-        raise ValueError(f"engine maps: WOT torque peak {np.max(np.asarray(wot.values)):.1f} N m exceeds the fuel "
-                         f"map's top torque {mt[-1]:.1f} N m")
-    if omega_idle >= ws[-1]:
-        raise ValueError(f"engine maps: idle {omega_idle / RPM:.0f} rpm is not below the WOT end {ws[-1] / RPM:.0f}")
-    w = np.linspace(max(omega_idle, ws[0]), ws[-1], 4001)
-    pw = w * _interp_np(wot, w)
-    k = int(np.argmax(pw))
-    rise, fall = np.diff(pw[:k + 1]), np.diff(pw[k:])
-    scale = 1e-9 * pw[k]
-    if (rise < -scale).any() or (fall > scale).any():
-        raise ValueError("engine maps: WOT power omega*T_wot(omega) must rise to one maximum and fall after it "
-                         "(the operating point relies on it)")
-
-
-def derive_line(fuel_map: RegularTable, wot: RegularTable, omega_idle: float, power_step: float = 1.0e3,
-                speed_step: float = 1.0 * RPM):
-    """Min-BSFC line as three 1-D tables over brake power (speed rad/s, torque N m, fuel kg/s).
-
-    Power nodes: 0 to the maximum WOT power, spaced <= ``power_step``. At each node, brute force over speeds from
-    idle to the WOT end every ``speed_step`` (fuel from the same bilinear map the simulation uses), keeping
-    ``T = P/omega <= WOT(omega)``.
-    """
-    omega_idle = float(omega_idle)
-    _check_maps(fuel_map, wot, omega_idle)
-    w_end = _speed_end(wot)
-    w = np.arange(omega_idle, w_end + 0.5 * speed_step, speed_step)
-    w = np.minimum(w, w_end)
-    t_wot = _interp_np(wot, w)
-    p_top = float(np.max(w * t_wot))
-    n = int(math.ceil(p_top / power_step - 1e-9)) + 1
-    powers = np.linspace(0.0, p_top, n)
-    line_w, line_t, line_f = np.empty(n), np.empty(n), np.empty(n)
-    for k, pk in enumerate(powers):
-        t = pk / w
-        ok = t <= t_wot * (1.0 + 1e-12)
-        if not ok.any():                      # only at the top node, by rounding: take the WOT power peak
-            ok = w * t_wot >= np.max(w * t_wot)
-        f = np.where(ok, _interp_np(fuel_map, w, np.minimum(t, t_wot)), np.inf)
-        i = int(np.argmin(f))
-        line_w[k], line_t[k], line_f[k] = w[i], min(t[i], t_wot[i]), f[i]
-    return (make_table([powers], line_w), make_table([powers], line_t), make_table([powers], line_f))
-
-
-def engine_params(fuel_map: RegularTable | str | os.PathLike | None = None,
-                  wot: RegularTable | str | os.PathLike | None = None, *, power_step: float = 1.0e3,
-                  **overrides) -> EngineParams:
-    """Engine parameters with the shipped map and WOT curve (or a user's: a table or a CSV path) and the derived
-    min-BSFC line. ``overrides`` set the scalar parameters (``j_eq=0.3``, ...)."""
-    fuel_map = load_map_csv(data_file(DEFAULT_MAP)) if fuel_map is None else fuel_map
-    wot = load_wot_csv(data_file(DEFAULT_WOT)) if wot is None else wot
-    if not isinstance(fuel_map, RegularTable):
-        overrides.setdefault("name", os.path.splitext(os.path.basename(os.fspath(fuel_map)))[0])
-        fuel_map = load_map_csv(fuel_map)
-    if not isinstance(wot, RegularTable):
-        wot = load_wot_csv(wot)
-    idle = overrides.get("omega_idle", EngineParams.__dataclass_fields__["omega_idle"].default)
-    ls, lt, lf = derive_line(fuel_map, wot, float(idle), power_step=power_step)
-    p = EngineParams(fuel_map=fuel_map, wot=wot, line_speed=ls, line_torque=lt, line_fuel=lf, **overrides)
-    defect = iso_power_defect(p)
-    if defect > 1e-3:
-        warnings.warn(f"engine map: fuel along iso-power curves is not unimodal in speed (defect {defect:.1e}); "
-                      f"operating_point may miss the least-fuel feasible point", stacklevel=2)
-    return p
-
-
-def rederive(p: EngineParams, power_step: float = 1.0e3) -> EngineParams:
-    """``p`` with the min-BSFC line recomputed from its map, WOT and idle speed (after changing any of them)."""
-    ls, lt, lf = derive_line(p.fuel_map, p.wot, float(p.omega_idle), power_step=power_step)
-    return p.replace(line_speed=ls, line_torque=lt, line_fuel=lf)
-
-
-def min_bsfc(p: EngineParams, n_speed: int = 2001, n_torque: int = 1601):
-    """Minimum BSFC over the map under WOT and above idle (numpy brute force on a fine grid).
-
-    Returns ``(bsfc kg/J, omega rad/s, torque N m)``; multiply kg/J by 3.6e9 for g/kWh.
-    """
-    w = np.linspace(float(p.omega_idle), _speed_end(p.wot), n_speed)
-    t = np.linspace(1.0, float(np.max(np.asarray(p.wot.values))), n_torque)
-    W, T = np.meshgrid(w, t, indexing="ij")
-    ok = T <= _interp_np(p.wot, W)
-    bsfc = np.where(ok, _interp_np(p.fuel_map, W, T) / (W * T), np.inf)
-    i = np.unravel_index(np.argmin(bsfc), bsfc.shape)
-    return float(bsfc[i]), float(W[i]), float(T[i])
-
-
-def iso_power_defect(p: EngineParams, powers=None, n_speed: int = 2001) -> float:
-    """Largest violation of unimodality of fuel rate along iso-power curves, relative to the minimum fuel there.
-
-    For each power (default: 2 % to 99 % of the line's top power), the fuel rate over the WOT-feasible speeds above
-    idle should fall to one minimum and rise after it; the result is the largest rise before, or fall after, the
-    minimum (0 for a perfectly unimodal map). :func:`operating_point` is exact when this is ~0.
-    """
-    p_top = float(p.line_speed.axis(0)[-1])
-    powers = np.linspace(0.02, 0.99, 50) * p_top if powers is None else np.asarray(powers, dtype=np.float64)
-    w = np.linspace(float(p.omega_idle), _speed_end(p.wot), n_speed)
-    t_wot = _interp_np(p.wot, w)
-    worst = 0.0
-    for pk in powers:
-        t = pk / w
-        ok = t <= t_wot
-        if ok.sum() < 3:
-            continue
-        f = _interp_np(p.fuel_map, w[ok], t[ok])
-        i = int(np.argmin(f))
-        bad = max(np.max(np.diff(f[:i + 1]), initial=0.0), -np.min(np.diff(f[i:]), initial=0.0))
-        worst = max(worst, bad / f[i])
-    return worst
 
 
 def init_state(p: EngineParams, on=0.0, omega=None, dtype=jnp.float32) -> EngineState:

@@ -44,7 +44,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ..datafiles import read_text
+from ..io.package import read_text
 from ..numerics import lag_step, safe_sqrt
 from ..params import param, pytree_dataclass, state, static
 from ..tables import RegularTable, interp, make_table

@@ -53,7 +53,7 @@ import math
 
 import jax.numpy as jnp
 
-from ..datafiles import load_json
+from ..io.package import load_json
 from ..params import param, pytree_dataclass, state
 
 __all__ = ["TireParams", "TireForces", "tire_params_from_json", "tire_params_from_tir", "parse_tir",
@@ -61,7 +61,11 @@ __all__ = ["TireParams", "TireForces", "tire_params_from_json", "tire_params_fro
            "pure_fx", "pure_fy", "combined_forces", "slip", "slip_power", "TIRE_FILE"]
 
 TIRE_FILE = "tire/suv_pac2002.json"
-_C = load_json(TIRE_FILE)["coefficients"]   # defaults only; tire_params_from_json() re-reads the file
+# The shipped tyre's coefficients as TireParams' defaults, written here so that importing the model reads no file
+# (tests/test_tire.py checks them against TIRE_FILE, which tire_params_from_json() reads).
+SHIPPED = {"PCX1": 1.839, "PDX1": 1.1387, "PDX2": -0.11999, "PEX1": 0.62727, "PEX2": -0.12336, "PEX3": -0.03448,
+           "PKX1": 18.886, "PKX2": -3.988, "PKX3": 0.21542, "PCY1": 1.3223, "PDY1": 1.0141, "PDY2": -0.12274,
+           "PEY1": -0.63772, "PEY2": -0.050782, "PKY1": -19.797, "PKY2": 1.7999, "UNLOADED_RADIUS": 0.409}
 
 # Coefficients kept as leaves (the file's other entries are asymmetric shifts, camber terms or not force terms).
 _COEFS = ("PCX1", "PDX1", "PDX2", "PEX1", "PEX2", "PEX3", "PKX1", "PKX2", "PKX3",
@@ -71,7 +75,7 @@ _ZEROED = ("PHX1", "PHX2", "PVX1", "PVX2", "PHY1", "PHY2", "PHY3", "PVY1", "PVY2
 
 
 def _c(name, lo, hi, doc):
-    return param(float(_C[name]), "-", lo, hi, f"PAC2002 {name}: {doc} (suv_pac2002.json)")
+    return param(SHIPPED[name], "-", lo, hi, f"PAC2002 {name}: {doc} (suv_pac2002.json)")
 
 
 @pytree_dataclass
@@ -100,7 +104,7 @@ class TireParams:
     fz_min_frac: float = param(0.05, "-", 0.005, 0.3,
                                "MF evaluated at Fz >= fz_min_frac*fz_nominal; wheel lift flagged below it")
     radius: float = param(0.39, "m", 0.3, 0.5, "rolling (effective) radius R_w")
-    unloaded_radius: float = param(float(_C["UNLOADED_RADIUS"]), "m", 0.3, 0.5, "unloaded radius (file)")
+    unloaded_radius: float = param(SHIPPED["UNLOADED_RADIUS"], "m", 0.3, 0.5, "unloaded radius (file)")
     v_eps: float = param(0.5, "m/s", 0.01, 5.0, "slip regularisation speed for slip() (estimate)")
 
 

@@ -22,7 +22,7 @@ import pandas as pd                 # loaded anyway by .fmvss126
 
 from ..control.engagement import ENGAGEMENTS
 from ..conventional import conventional_design
-from ..cycles import load_cycle
+from ..io.cycles import load_cycle
 from ..design import mass_breakdown, paper_design
 from ..devices import use_host_devices
 from ..fileio import check_output, check_writable, pyplot, read_json, run_cli, save_figure, write_atomic, write_marker

@@ -24,7 +24,7 @@ import time
 import jax
 import pandas as pd                  # loaded anyway by .runner and .report
 
-from ..cycles import CycleError
+from ..io.cycles import CycleError
 from ..design import check_rules
 from ..devices import use_host_devices
 from ..fileio import (MARKER, check_output, check_writable, os_error, output_entries, read_json, read_marker,

@@ -20,11 +20,10 @@ import numpy as np
 import pandas as pd
 
 from .. import handling, optimal
-from ..components import engine as eng
 from ..components import tire as ty
 from ..components.pump_motor_maps import load_map_csv
 from ..conventional import ConventionalDesign, conventional_design
-from ..design import Design, check_rules, from_values, paper_design
+from ..design import Design, check_rules, engine_from_files, from_values, paper_design
 from ..devices import use_host_devices
 from ..fileio import read_json, write_atomic as _write_atomic
 from ..metrics import combined
@@ -68,7 +67,7 @@ def _user_data(items, x64) -> dict:
     data = dict(items)
     out = {}
     if "engine_map" in data or "engine_wot" in data:
-        out["engine"] = eng.engine_params(data.get("engine_map"), data.get("engine_wot"))
+        out["engine"] = engine_from_files(data.get("engine_map"), data.get("engine_wot"))
     for key, arg in (("wheel_pm_map", "wheel_pm_table"), ("pump_map", "pump_table")):
         if key in data:
             out[arg] = load_map_csv(data[key])

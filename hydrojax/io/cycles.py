@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from .datafiles import data_file
+from .package import data_file
 
 __all__ = ["CycleError", "load_cycle", "SHIPPED_CYCLES"]
 
