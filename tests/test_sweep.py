@@ -9,62 +9,16 @@ import pandas as pd
 import pytest
 
 from hydrojax import fmvss126 as fm
-from hydrojax.io.cycles import load_cycle
 from hydrojax.simulate import TRACE_COUNT
 from hydrojax.sweep import sensitivity
 from hydrojax.sweep.__main__ import main
 from hydrojax.sweep.config import generate, load_config
 from hydrojax.sweep.runner import run_sweep
-
-BASE = """
-name = "t"
-[variations]
-method = "lhs"
-samples = 3
-seed = 3
-[variations.ranges]
-"accumulator.volume" = [0.06, 0.10]
-[variations.grid]
-"power.p_threshold" = [40e3, 50e3]
-[scenarios]
-cycles = ["{u}", "{h}"]
-acceleration = false
-[[objectives]]
-metric = "{un}.mpg_raw"
-sense = "max"
-[[objectives]]
-metric = "{un}.fuel_kg"
-sense = "min"
-[[constraints]]
-metric = "{un}.trace_ok"
-op = "=="
-value = true
-[run]
-chunk = 4
-dtype = "float32"
-"""
-
+from tests.helpers import excerpt_cycles, write_sweep_cfg as write_cfg
 
 @pytest.fixture(scope="module")
 def cycles(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cycles")
-    paths = []
-    for name in ("udds", "hwfet"):
-        _, t, v = load_cycle(name)
-        p = d / f"{name}60.csv"
-        lines = ["time_s,speed_mps"] + [f"{a:g},{b:.6f}" for a, b in zip(t[:61], v[:61])]
-        p.write_text("\n".join(lines) + "\n")
-        paths.append(str(p))
-    return paths
-
-
-def write_cfg(tmp_path, cycles, extra="", name="cfg.toml", **subs):
-    text = BASE.format(u=cycles[0], h=cycles[1], un="udds60") + extra
-    for k, v in subs.items():
-        text = text.replace(k, v)
-    p = tmp_path / name
-    p.write_text(text)
-    return str(p)
+    return excerpt_cycles(tmp_path_factory.mktemp("cycles"))
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -294,22 +248,6 @@ def test_handling_scenario_gives_one_verdict_per_design(tmp_path, cycles):
     assert np.all(designs["handling.runs"] == runs) and np.all(designs["handling.pass_fraction"].between(0.2, 0.8))
     conv = df[df["kind"] == "conventional"].iloc[0]
     assert conv["status"] == "ok" and math.isnan(conv["handling.pass_fraction"])
-
-
-@pytest.mark.slow
-def test_sweep_tunes_each_design_when_asked(tmp_path, cycles, capsys):
-    """[tune] config: every valid design gets its own gains from hydrojax.tune before it runs; the row records them.
-    Uses the shipped smoke tuning config (two designs, three Adam steps)."""
-    smoke = os.path.join(os.path.dirname(__file__), os.pardir, "sweeps", "tune_smoke.toml")
-    bad = write_cfg(tmp_path, cycles, name="bad.toml", **{"[run]": "[tune]\nconfig = \"nope.toml\"\n[run]"})
-    assert main([bad, "--out", str(tmp_path / "bad")]) == 2 and "tune.config" in capsys.readouterr().err
-    cfg = write_cfg(tmp_path, cycles, **{"[run]": f"[tune]\nconfig = \"{os.path.abspath(smoke)}\"\n[run]",
-                                         "samples = 3": "samples = 1"})
-    df, _ = run_sweep(load_config(cfg), str(tmp_path / "out"), progress=None)
-    designs = df[df["kind"] == "design"]
-    assert len(designs) == 2 and set(designs["status"]) == {"ok"}
-    assert np.all(designs["tune.loss_tuned"] <= designs["tune.loss_start"] + 1e-9)
-    assert np.all(designs["tune.vsc.kp"].between(1e4, 1e6)) and designs["tune.vsc.kp"].nunique() >= 1
 
 
 def test_designs_do_not_depend_on_the_order_keys_are_written_in(tmp_path, cycles):

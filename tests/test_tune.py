@@ -14,8 +14,12 @@ import pytest
 
 import hydrojax as hj
 from hydrojax.tune import GainBox, maneuver_grid
+from hydrojax.sweep.__main__ import main as sweep
+from hydrojax.sweep.config import load_config as load_sweep
+from hydrojax.sweep.runner import run_sweep
 from hydrojax.tune.__main__ import main
 from hydrojax.tune.config import load_config
+from tests.helpers import excerpt_cycles, write_sweep_cfg as write_cfg
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VSC = os.path.join(ROOT, "sweeps", "tune_vsc.toml")
@@ -60,7 +64,6 @@ def test_smoke_command_tunes_two_designs_at_once_and_writes_an_includable_gains_
     assert not np.allclose(tuned[0], tuned[1])                                   # each design its own gains
 
     # a sweep config includes gains.toml: its [base] carries the first design's tuned gains
-    from hydrojax.sweep.config import load_config as load_sweep
     with open(out / "gains.toml", "rb") as f:
         g = tomllib.load(f)
     assert set(g["base"]) == {"vsc.kp", "vsc.ki", "vsc.kd"} and "tuned" in g
@@ -87,6 +90,23 @@ def test_smoke_command_tunes_two_designs_at_once_and_writes_an_includable_gains_
     from hydrojax.tune import tune_designs
     df = tune_designs(cfg, d)
     np.testing.assert_allclose(df[list(cfg.box.paths)].to_numpy(), tuned, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_sweep_tunes_each_design_when_asked(tmp_path, capsys):
+    """[tune] config: every valid design gets its own gains from hydrojax.tune before it runs; the row records them.
+    Uses the shipped smoke tuning config (two designs, three Adam steps); after the smoke run in this file, so the
+    tuner's programs are this process's already."""
+    cycles = excerpt_cycles(tmp_path)
+    bad = write_cfg(tmp_path, cycles, name="bad.toml", **{"[run]": "[tune]\nconfig = \"nope.toml\"\n[run]"})
+    assert sweep([bad, "--out", str(tmp_path / "bad")]) == 2 and "tune.config" in capsys.readouterr().err
+    cfg = write_cfg(tmp_path, cycles, **{"[run]": f"[tune]\nconfig = \"{SMOKE}\"\n[run]",
+                                         "samples = 3": "samples = 1"})
+    df, _ = run_sweep(load_sweep(cfg), str(tmp_path / "out"), progress=None)
+    designs = df[df["kind"] == "design"]
+    assert len(designs) == 2 and set(designs["status"]) == {"ok"}
+    assert np.all(designs["tune.loss_tuned"] <= designs["tune.loss_start"] + 1e-9)
+    assert np.all(designs["tune.vsc.kp"].between(1e4, 1e6)) and designs["tune.vsc.kp"].nunique() >= 1
 
 
 @pytest.mark.slow

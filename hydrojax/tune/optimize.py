@@ -18,6 +18,7 @@ import numpy as np
 import optax
 
 from ..configs import option
+from ..numerics import cast_floats
 from .loss import GainBox, LossSpec, Maneuvers, RunSpec, make_functions
 
 __all__ = ["OptimSpec", "Tuner", "TuneResult", "SearchResult"]
@@ -121,7 +122,9 @@ class Tuner:
 
     def _inputs(self, designs, reference_deg, maneuvers: Maneuvers):
         ref = jnp.asarray(np.radians(np.asarray(reference_deg, np.float64)), self.dtype)
-        return designs, ref, maneuvers.leaves(self.dtype)
+        # the designs at the run's dtype, as the run casts them anyway: designs built where float64 is enabled then
+        # give the same program as a sweep's float32 ones
+        return cast_floats(designs, self.dtype), ref, maneuvers.leaves(self.dtype)
 
     def evaluate(self, gains, designs, reference_deg, maneuvers: Maneuvers):
         """Forward runs of every design at its gains (D, P) on ``maneuvers``: ``(loss (D, K), aux)`` (numpy)."""
