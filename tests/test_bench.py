@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-import hydrojax.bench as bench
+from hydrojax.bench import throughput as bench
 
 
 @pytest.mark.slow

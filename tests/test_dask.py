@@ -234,7 +234,7 @@ def test_without_dask_the_local_path_imports_none_of_it(setup, tmp_path):
 
 def test_bench_executor_rows_merge_into_the_report():
     """``python -m hydrojax.bench --only dask`` keeps every other record and section (fake numbers: nothing timed)."""
-    import hydrojax.bench as bench
+    from hydrojax.bench import throughput as bench
     common = dict(bench="executors", cycle="udds", batch=64, dt_s=0.01, designs=256, tasks=4, wall_s=10.0,
                   design_s_per_s=35000.0, designs_per_s=25.6, ns_per_design_step=285.0, compile_s=6.0,
                   peak_rss_mb=900.0, load_before=0.1)

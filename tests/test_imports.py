@@ -19,7 +19,7 @@ LAYERS = [
     ["design"],
     ["truck", "conventional", "models"],
     ["scenarios", "simulate", "handling", "optimal", ""],   # "" is the package itself (hydrojax/__init__.py)
-    ["datagen", "reports", "sweep", "tune", "bench", "bench_vehicle", "bench_fastsim"],
+    ["datagen", "reports", "sweep", "tune", "bench"],
 ]
 
 
@@ -169,14 +169,14 @@ sys.addaudithook(lambda event, args: event == "open" and isinstance(args[0], str
                  data.append(args[0]))
 import hydrojax
 for m in pkgutil.walk_packages(hydrojax.__path__, "hydrojax."):
-    if not m.name.endswith("__main__") and m.name not in ("hydrojax.bench_fastsim",):
+    if not m.name.endswith("__main__") and m.name not in ("hydrojax.bench.fastsim_timing",):
         importlib.import_module(m.name)
 print(repr(data))
 """
 
 
 def test_importing_any_module_reads_no_file():
-    """Every module of the package imported (the CLIs' __main__ aside; bench_fastsim needs the optional FASTSim):
+    """Every module of the package imported (the CLIs' __main__ aside; bench.fastsim_timing needs the optional FASTSim):
     no data file (CSV, JSON, .tir, TOML, text) is opened, so an import is fast and cannot fail on a missing file.
     The audit hook sees every open, by Python or by a library."""
     import subprocess

@@ -407,7 +407,7 @@ def test_every_report_file_is_written_through_the_atomic_writer():
 def _main(name):
     import importlib
     return importlib.import_module({"sweep": "hydrojax.sweep.__main__", "tune": "hydrojax.tune.__main__",
-                                    "bench": "hydrojax.bench"}.get(name, f"hydrojax.reports.{name}")).main
+                                    "bench": "hydrojax.bench.throughput"}.get(name, f"hydrojax.reports.{name}")).main
 
 
 def _show_folder(tmp_path):
@@ -462,7 +462,7 @@ def test_every_cli_answers_a_missing_or_unreadable_input_with_one_message(tmp_pa
             _unreadable(monkeypatch, config, SMOKE)
         argv = [cfg, "--out", str(keep)]
     elif cli == "bench":
-        monkeypatch.setattr("hydrojax.bench.run_batch", lambda *a, **k: pytest.fail("timed"))
+        monkeypatch.setattr("hydrojax.bench.throughput.run_batch", lambda *a, **k: pytest.fail("timed"))
         (keep / "bench.json").write_text("{not json" if what == "corrupt json" else "[]")
         argv = ["--out-dir", str(keep), "--no-breakdown", "--batches", "1"]
         argv += ["--cycle", str(tmp_path / "nope.csv")] if what == "cycle missing" else ["--append"]
@@ -490,7 +490,7 @@ def _cli_setups(tmp_path, monkeypatch, out):
     monkeypatch.setattr("hydrojax.sweep.show._scenarios", lambda cfg: [])
     monkeypatch.setattr("hydrojax.reports.components.build", lambda: "# Component figures\n")
     monkeypatch.setattr("hydrojax.reports.paper.table1", lambda dt: pytest.fail("computed"))
-    from hydrojax import bench
+    from hydrojax.bench import throughput as bench
     rec = {k: 1.0 for k in bench.KEYS} | dict(executor="local", device="cpu x1", cycle="udds", batch=1)
     monkeypatch.setattr(bench, "run_batch", lambda *a, **k: (rec, dict(first_s=1.0, steady_s=1.0, flags=0,
                                                                        while_loops=0)))

@@ -46,19 +46,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import bench_vehicle
-from .fileio import OutputError, check_file, check_writable, run_cli, write_atomic as _write_atomic
-from .design import paper_design, stack_designs
-from .models import QUASI_STATIC, model_of
-from .models.quasi_static import DEFAULT_DT_QS
-from . import bench_fastsim
-from .numerics import cast_floats
-from .scenarios import drive_cycle
-from .devices import use_host_devices
-from .io.cycles import load_cycle
-from .sweep.config import load_config
-from .sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
-from .sweep.runner import n_chunks, spec_text, task_rows
+from . import fastsim_timing as bench_fastsim
+from . import vehicle as bench_vehicle
+from ..fileio import OutputError, check_file, check_writable, run_cli, write_atomic as _write_atomic
+from ..design import paper_design, stack_designs
+from ..models import QUASI_STATIC, model_of
+from ..models.quasi_static import DEFAULT_DT_QS
+from ..numerics import cast_floats
+from ..scenarios import drive_cycle
+from ..devices import use_host_devices
+from ..io.cycles import load_cycle
+from ..sweep.config import load_config
+from ..sweep.executors import DaskExecutor, devices_per_worker, run_task, worker_env
+from ..sweep.runner import n_chunks, spec_text, task_rows
 
 sim = importlib.import_module("hydrojax.simulate")   # the module: the package attribute `simulate` is the function
 
@@ -629,8 +629,8 @@ def _fastsim(cycle: str, runs: int) -> list[dict]:
 
 
 def _fastsim_child(cycle: str, runs: int) -> dict:
-    """:func:`hydrojax.bench_fastsim.run` in a fresh Python of this bench run. In this process, after the JAX runs,
-    a FASTSim run measured 1.39 s against 27 ms alone (XLA's worker threads sharing the cores; not isolated
+    """:func:`hydrojax.bench.fastsim_timing.run` in a fresh Python of this bench run. In this process, after the JAX
+    runs, a FASTSim run measured 1.39 s against 27 ms alone (XLA's worker threads sharing the cores; not isolated
     further), so FASTSim gets a process of its own, loaded from its file (the hydrojax package, and so JAX, is not
     imported there)."""
     code = ("import importlib.util, json, sys; spec = importlib.util.spec_from_file_location('bench_fastsim', "
@@ -780,7 +780,3 @@ def _main(argv) -> int:
     _write_atomic(md_path, report(records, run))
     print(f"written {json_path} ({len(records)} records) and {md_path}", flush=True)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Cost of one vehicle step: XLA flop count and measured time per design-step, full 7-DOF and straight-line steps.
 
-Usage: ``python -m hydrojax.bench_vehicle [--batch 1024] [--steps 500] [--dtype float32|float64] [--out FILE]``.
+Usage: ``python -m hydrojax.bench.vehicle [--batch 1024] [--steps 500] [--dtype float32|float64] [--out FILE]``.
 A benchmark, not a test: it prints a markdown table (and writes it to ``--out`` when given).
 """
 from __future__ import annotations
@@ -12,10 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import vehicle as V
-from .devices import use_host_devices
-from .fileio import write_atomic
-from .numerics import cast_floats
+from .. import vehicle as V
+from ..devices import use_host_devices
+from ..fileio import write_atomic
+from ..numerics import cast_floats
 
 
 def _flops(fn, *args):
@@ -74,7 +74,7 @@ def table(rows, info) -> str:
 
 def main(argv=None) -> int:
     use_host_devices()            # batches split over the CPU cores, as the sweep runs them
-    ap = argparse.ArgumentParser(prog="python -m hydrojax.bench_vehicle", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m hydrojax.bench.vehicle", description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
