@@ -5,8 +5,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from CoolProp.CoolProp import PropsSI
-from scipy.integrate import solve_ivp
 
 from hydrojax.components import gas_accumulator as ga
 from hydrojax.params import param_rows
@@ -103,6 +101,7 @@ def test_prepare_spec_defaults():
 def test_adiabatic_follows_coolprop_isentrope(stored):
     # No foam, tau = 1e9 s, 13 -> 40 MPa: SPEC expects BB's adiabat within ~1 % in volume of CoolProp's isentrope and
     # we ask 5 K in temperature; specific volumes are compared at equal pressure (each model from its own pre-charge).
+    from CoolProp.CoolProp import PropsSI      # 3 s to import: here, not in every test worker's collection
     tr = stored["adiabatic_trace"]
     mass, V = stored["mass"], ga.GasParams().volume
     s0 = PropsSI("Smass", "P", 13e6, "T", 298.0, "Nitrogen")
@@ -183,6 +182,7 @@ def test_cycle_loss_limits_peak_and_foam(cycles):
 
 def _reference_temperature(p, c, q_profile, dt, dtemp0=0.0):
     """Eq. 6 with constant hA and C_f, solved by scipy (rtol 1e-11), sampled at the step ends."""
+    from scipy.integrate import solve_ivp       # 1 s to import: here, not in every test worker's collection
     m, Tw, V = float(c.mass), p.T_wall, p.volume
     hA, Cf = m * float(c.heat_rate), m * float(c.foam_heat)
 

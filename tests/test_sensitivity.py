@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pandas as pd
 import pytest
-from SALib.analyze import morris as salib_morris
 
 from hydrojax.metrics import FLAGS
 from hydrojax.sweep import sensitivity
@@ -103,6 +102,7 @@ def test_morris_effects_are_exact_for_a_linear_function_and_match_salib_on_range
     np.testing.assert_allclose(lin["sigma"], 0.0, atol=1e-9)
     assert list(lin.sort_values("rank").index) == ["layout", names[0], names[1], names[2]]
     # on the ranges alone the statistics are SALib's own, bootstrap interval included
+    from SALib.analyze import morris as salib_morris        # heavy: here, not in every test worker's collection
     x = np.array(sensitivity.unit_sample(cfg))
     ref = salib_morris.analyze(sensitivity._problem(4), x, y ** 2, num_resamples=300, seed=cfg.seed)
     sq = t[t.metric == "accel.t_0_60_s"].set_index("input").loc[names]
