@@ -97,7 +97,7 @@ def test_lateral_transfer_roll_axis_form(p, d):
 def test_wheel_lift_redistributes_and_conserves(p, d):
     m = p.mass
     ays = jnp.linspace(0.0, 12.0, 241)
-    fz = np.asarray(jax.vmap(lambda a: ch.normal_loads(d, 0.0, a))(ays))
+    fz = np.asarray(jax.jit(jax.vmap(lambda a: ch.normal_loads(d, 0.0, a)))(ays))     # one program, not op by op
     np.testing.assert_allclose(fz.sum(axis=1), m * G, rtol=1e-13)                   # total load always m g
     assert fz.min() >= 0.0
     lifted = fz[:, 2] == 0.0
@@ -107,11 +107,11 @@ def test_wheel_lift_redistributes_and_conserves(p, d):
     both = (fz[:, 0] == 0.0) & lifted
     sel = lifted & ~both
     arm = p.h_cg - (p.h_rc_front + (p.h_rc_rear - p.h_rc_front) * 0.45)
-    phi = np.asarray(ch.roll_angle(d, ays))
+    phi = np.asarray(jax.jit(ch.roll_angle)(d, ays))
     moment = -(m * np.asarray(ays) * p.h_cg + m * G * arm * phi)
     np.testing.assert_allclose((fz * np.asarray(d.y)).sum(axis=1)[sel], moment[sel], rtol=1e-12)
     # loads are continuous in a_y and have finite gradients everywhere, incl. at the lift point
-    g = jax.vmap(jax.grad(lambda a: ch.normal_loads(d, 0.0, a)[3]))(ays)
+    g = jax.jit(jax.vmap(jax.grad(lambda a: ch.normal_loads(d, 0.0, a)[3])))(ays)
     assert np.all(np.isfinite(np.asarray(g)))
     assert np.abs(np.diff(fz, axis=0)).max() < 0.05 * G * m * 0.5 / 4.0
 

@@ -275,7 +275,7 @@ def test_relief_valve():
     q0, w0 = ga.relief(p, c, jnp.asarray([30e6, 40e6]), 1e6)
     assert np.all(np.asarray(q0) == 0.0) and np.all(np.asarray(w0) == 0.0)
     # C1 at both ends of the band (slope 0 at p_max, relief_gain beyond the band), power = q * dP
-    dq = jax.vmap(jax.grad(lambda x: ga.relief(p, c, x, 1e6)[0]))(jnp.asarray([40e6, 40.2e6 - 1.0, 41e6]))
+    dq = jax.jit(jax.vmap(jax.grad(lambda x: ga.relief(p, c, x, 1e6)[0])))(jnp.asarray([40e6, 40.2e6 - 1.0, 41e6]))
     np.testing.assert_allclose(dq, [0.0, float(c.relief_gain), float(c.relief_gain)], rtol=1e-5, atol=1e-20)
     q, w = ga.relief(p, c, 41e6, 1e6)
     np.testing.assert_allclose(w, q * 40e6, rtol=1e-12)

@@ -241,7 +241,7 @@ def test_at_rest_zero_and_finite_gradients(p):
         jp = jax.grad(lambda q_: _wheel(q_, 0.0, 0.0, 0.0, fz)[2].fx)(q)    # w.r.t. every tyre parameter
         return y, jac, jp
 
-    y, jac, jp = jax.vmap(everything, in_axes=(None, 0))(p, jnp.array([FZ0, 0.0]))   # loaded, and lifted
+    y, jac, jp = jax.jit(jax.vmap(everything, in_axes=(None, 0)))(p, jnp.array([FZ0, 0.0]))   # loaded, and lifted
     np.testing.assert_array_equal(y[:, jnp.array([0, 1, 2, 3, 5])], 0.0)  # truck at rest stays at rest
     assert bool(jnp.all(jnp.isfinite(y)))
     for j in jax.tree_util.tree_leaves((jac, jp)):

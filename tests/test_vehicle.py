@@ -155,7 +155,7 @@ def test_straight_runs_are_symmetric_and_reduction_is_exact(pv):
     back = V.from_straight(final_s)
     np.testing.assert_allclose(np.asarray(back.omega), np.asarray(final.omega), rtol=1e-10, atol=1e-12)
     # the discrete energy balance closes over the whole program (incl. brake, gear loss, P/M power)
-    ke_s = jax.vmap(lambda st: V.kinetic_energy_straight(pv, st))(ss)
+    ke_s = jax.jit(jax.vmap(lambda st: V.kinetic_energy_straight(pv, st)))(ss)
     ke0 = float(V.kinetic_energy_straight(pv, V.to_straight(s0)))
     d_ke = np.diff(np.concatenate([[ke0], np.asarray(ke_s)]))
     np.testing.assert_allclose(d_ke, DT * np.asarray(V.net_power(os_)), rtol=0, atol=1e-8 * ke0)
@@ -169,7 +169,7 @@ def test_energy_balance_closes_in_a_maneuver(pv):
     brake = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 800.0]), (n, 4))
     s0 = V.initial_state(pv, 70.0 * KMH)
     final, s, o = simulate(pv, s0, V.VehicleInputs(steer=steer, t_pm=t_pm, brake=brake))
-    ke = np.asarray(jax.vmap(lambda st: V.kinetic_energy(pv, st))(s))
+    ke = np.asarray(jax.jit(jax.vmap(lambda st: V.kinetic_energy(pv, st)))(s))
     ke0 = float(V.kinetic_energy(pv, s0))
     d_ke = np.diff(np.concatenate([[ke0], ke]))
     # exact to roundoff: 1e-9 of the kinetic energy per step
