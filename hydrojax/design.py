@@ -33,6 +33,7 @@ from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
 from .io.cycles import SHIPPED_CYCLES, load_cycle
 from .io.engine_maps import load_maps
+from .io.tires import TIRE_FILE, read_json, read_tir
 from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
@@ -81,6 +82,15 @@ def engine_from_files(fuel_map=None, wot=None) -> eng.EngineParams:
     engine is then named after the fuel map's file)."""
     table, curve, name = load_maps(fuel_map, wot)
     return engine_map.engine_params(table, curve, **({} if name is None else {"name": name}))
+
+
+def tire_from_file(path=None, **overrides) -> ty.TireParams:
+    """The tyre of a PAC2002 coefficient JSON (a ``.json`` path; None: the shipped one) or tyre property file (any
+    other path, ``.tir``), read by :mod:`hydrojax.io.tires` and checked against the parameter ranges; ``overrides``
+    replace fields by name (``mu_road=0.5``)."""
+    if path is None or str(path).lower().endswith(".json"):
+        return ty.tire_params_from_values(read_json(path), str(path or TIRE_FILE), **overrides)
+    return ty.tire_params_from_values(read_tir(path), str(path), **overrides)
 
 
 def _factory(fn):

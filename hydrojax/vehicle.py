@@ -84,7 +84,7 @@ class VehicleParams:
     """Chassis + wheel ends + tyre (one design)."""
     chassis: ch.ChassisParams = dataclasses.field(default_factory=ch.ChassisParams)
     wheel: wh.WheelParams = dataclasses.field(default_factory=wh.WheelParams)
-    tire: ty.TireParams = dataclasses.field(default_factory=ty.tire_params_from_json)
+    tire: ty.TireParams = dataclasses.field(default_factory=ty.TireParams)     # the shipped tyre (io.tires)
     secant_speed: float = static(1.0, "m/s: below about this wheel speed the longitudinal tyre linearisation "
                                       "blends from the tangent to the secant slope (clean stops at any dt)")
     load_extrapolation: float = static(1.0, "normal loads from a + e*(a - a_prev): 0 = previous step's "

@@ -9,7 +9,10 @@ from scipy.optimize import brentq
 
 from hydrojax.components import tire
 from hydrojax.components.tire import (TireForces, TireParams, combined_forces, pure_fx, pure_fy, slip, slip_power,
-                                      static_wheel_load, tire_params_from_json, with_nominal_load)
+                                      static_wheel_load, with_nominal_load)
+from hydrojax.design import tire_from_file
+from hydrojax.io import tires
+from hydrojax.io.package import load_json
 from tests.helpers import assert_vmap_equals_loop, cast, stack
 
 MASS = 3629.0
@@ -18,7 +21,7 @@ FZ0 = static_wheel_load(MASS)          # ~8897 N, SPEC §6
 
 @pytest.fixture(scope="module")
 def p():
-    return with_nominal_load(tire_params_from_json(), FZ0)
+    return with_nominal_load(tire_from_file(), FZ0)
 
 
 _combined = jax.jit(combined_forces)
@@ -31,7 +34,7 @@ _dfy0 = jax.jit(jax.grad(pure_fy, 1))
 # ---------------------------------------------------------------------------------------------------- parameters
 
 def test_params_from_file_and_defaults(p):
-    coef = tire.load_json(tire.TIRE_FILE)["coefficients"]
+    coef = load_json(tires.TIRE_FILE)["coefficients"]
     for name in tire._COEFS:
         assert getattr(p, name) == coef[name]
         assert getattr(TireParams(), name) == coef[name]          # class defaults are the file's values
@@ -39,7 +42,7 @@ def test_params_from_file_and_defaults(p):
     assert TireParams().unloaded_radius == coef["UNLOADED_RADIUS"]
     assert p.unloaded_radius == coef["UNLOADED_RADIUS"] and p.radius == 0.39 and p.mu_road == 0.9
     assert abs(p.fz_nominal - 8897.08) < 0.01                      # m*g/4 at 3629 kg
-    assert tire_params_from_json(mu_road=0.5).mu_road == 0.5
+    assert tire_from_file(mu_road=0.5).mu_road == 0.5
     with pytest.raises(ValueError, match="fz_nominal"):
         pure_fx(TireParams(), 0.1, 8000.0)
     # TireParams is a pytree: the coefficients and the scalings are leaves (vmap/grad-able)

@@ -11,6 +11,8 @@ import pytest
 from hydrojax.components import pump_motor as pm
 from hydrojax.components import tire as ty
 from hydrojax.components.pump_motor_maps import load_map_csv, parse_map_csv
+from hydrojax.design import tire_from_file
+from hydrojax.io import tires
 from hydrojax.sweep.config import ConfigError, load_config
 from hydrojax.sweep.runner import build_design
 from hydrojax.units import BAR, CC, RPM
@@ -129,10 +131,10 @@ def test_a_bad_map_is_refused_with_the_file_and_the_line(edit, message):
 
 
 def test_a_tir_file_gives_the_shipped_coefficients():
-    got, ref = ty.tire_params_from_tir(TIR), ty.tire_params_from_json()
+    got, ref = tire_from_file(TIR), tire_from_file()
     for name in ty.FILE_FIELDS:
         assert getattr(got, name) == pytest.approx(getattr(ref, name), rel=1e-12), name
-    assert ty.parse_tir(open(TIR).read())["MODEL"]["PROPERTY_FILE_FORMAT"] == "PAC2002"
+    assert tires.parse_tir(open(TIR).read())["MODEL"]["PROPERTY_FILE_FORMAT"] == "PAC2002"
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -148,14 +150,14 @@ def test_a_bad_tir_file_is_refused_with_the_file_and_the_entry(tmp_path, edit, m
     f = tmp_path / "supplier.tir"
     f.write_text(open(TIR).read().replace(*edit))
     with pytest.raises(ValueError) as e:
-        ty.tire_params_from_tir(str(f))
+        tire_from_file(str(f))
     assert str(e.value).startswith(str(f)) and message in str(e.value), str(e.value)
 
 
 def test_a_tir_in_millimetres_is_converted(tmp_path):
     f = tmp_path / "mm.tir"
     f.write_text(open(TIR).read().replace("='meter'", "='mm'").replace("= 0.409", "= 409.0"))
-    assert ty.tire_params_from_tir(str(f)).unloaded_radius == pytest.approx(0.409)
+    assert tire_from_file(str(f)).unloaded_radius == pytest.approx(0.409)
 
 
 def test_a_sweep_designs_with_the_users_files_and_names_a_bad_one(tmp_path):

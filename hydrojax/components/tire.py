@@ -48,29 +48,25 @@ except the few divisions by fz_nominal.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 import jax.numpy as jnp
 
-from ..io.package import load_json
+from ..io.tires import PURE_SLIP
 from ..params import param, pytree_dataclass, state
 
-__all__ = ["TireParams", "TireForces", "tire_params_from_json", "tire_params_from_tir", "parse_tir",
-           "with_nominal_load", "static_wheel_load",
-           "pure_fx", "pure_fy", "combined_forces", "slip", "slip_power", "TIRE_FILE"]
+__all__ = ["TireParams", "TireForces", "tire_params_from_values", "with_nominal_load", "static_wheel_load",
+           "pure_fx", "pure_fy", "combined_forces", "slip", "slip_power", "SHIPPED", "FILE_FIELDS"]
 
-TIRE_FILE = "tire/suv_pac2002.json"
-# The shipped tyre's coefficients as TireParams' defaults, written here so that importing the model reads no file
-# (tests/test_tire.py checks them against TIRE_FILE, which tire_params_from_json() reads).
+# The shipped tyre's coefficients (io.tires.TIRE_FILE) as TireParams' defaults, written here so that the model reads
+# no file (tests/test_tire.py checks them against the file).
 SHIPPED = {"PCX1": 1.839, "PDX1": 1.1387, "PDX2": -0.11999, "PEX1": 0.62727, "PEX2": -0.12336, "PEX3": -0.03448,
            "PKX1": 18.886, "PKX2": -3.988, "PKX3": 0.21542, "PCY1": 1.3223, "PDY1": 1.0141, "PDY2": -0.12274,
            "PEY1": -0.63772, "PEY2": -0.050782, "PKY1": -19.797, "PKY2": 1.7999, "UNLOADED_RADIUS": 0.409}
 
-# Coefficients kept as leaves (the file's other entries are asymmetric shifts, camber terms or not force terms).
-_COEFS = ("PCX1", "PDX1", "PDX2", "PEX1", "PEX2", "PEX3", "PKX1", "PKX2", "PKX3",
-          "PCY1", "PDY1", "PDY2", "PEY1", "PEY2", "PKY1", "PKY2")
-FILE_FIELDS = _COEFS + ("unloaded_radius",)   # what a tyre file sets (tire_params_from_json / _from_tir)
+# Coefficients kept as leaves (a file's other entries are asymmetric shifts, camber terms or not force terms).
+_COEFS = PURE_SLIP
+FILE_FIELDS = _COEFS + ("unloaded_radius",)   # what a tyre file sets (hydrojax.io.tires)
 _ZEROED = ("PHX1", "PHX2", "PVX1", "PVX2", "PHY1", "PHY2", "PHY3", "PVY1", "PVY2", "PVY3", "PVY4", "PEY3", "PEX4")
 
 
@@ -119,91 +115,18 @@ class TireForces:
     lifted: jnp.ndarray = state("1.0 where Fz < fz_min (wheel lift), else 0.0", "-")
 
 
-def tire_params_from_json(path=None, **overrides) -> TireParams:
-    """TireParams from a PAC2002 coefficient JSON (package file ``data/tire/suv_pac2002.json`` by default).
-
-    ``path`` is a file system path or None; ``overrides`` replace fields by name (e.g. ``fz_nominal=8897.0``).
-    The asymmetric shifts and PEX4/PEY3 in the file are ignored (set to 0, see the module docstring).
-    """
-    if path is None:
-        data = load_json(TIRE_FILE)
-    else:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    coef = data["coefficients"]
-    missing = [k for k in _COEFS + ("UNLOADED_RADIUS",) if k not in coef]
-    if missing:
-        raise KeyError(f"tyre file {path or TIRE_FILE}: missing coefficients {missing}")
-    kw = {k: float(coef[k]) for k in _COEFS}
-    kw["unloaded_radius"] = float(coef["UNLOADED_RADIUS"])
-    kw.update(overrides)
-    return TireParams(**kw)
-
-
-TIR_FORMATS = ("PAC2002", "MF_52")     # [MODEL] PROPERTY_FILE_FORMAT values read as PAC2002 (MF 5.2 is its name)
-_LENGTH = {"meter": 1.0, "m": 1.0, "mm": 1e-3, "millimeter": 1e-3}
-
-
-def parse_tir(text: str, source: str = "<tir>") -> dict:
-    """The ``KEY = value`` entries of a TYDEX/ADAMS tyre property file (``.tir``) by section, upper-case: ``{"MODEL":
-    {"PROPERTY_FILE_FORMAT": "PAC2002", ...}, "LONGITUDINAL_COEFFICIENTS": {"PCX1": 1.65, ...}, ...}``. Numbers
-    become floats, quoted strings their text; ``$`` starts a comment, ``!`` a comment line. ValueError naming the
-    file and the line on a line that is none of these."""
-    out, section = {}, None
-    for n, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("$", 1)[0].strip()
-        if not line or line.startswith("!"):
-            continue
-        if line.startswith("[") and line.endswith("]"):
-            section = line[1:-1].strip().upper()
-            out.setdefault(section, {})
-            continue
-        key, sep, value = line.partition("=")
-        if not sep or section is None or not key.strip():
-            raise ValueError(f"{source}: line {n}: {raw.strip()!r} is not a [SECTION] nor a KEY = value entry"
-                             + ("" if section else " (before the first section)"))
-        value = value.strip()
-        if value[:1] in ("'", '"'):
-            out[section][key.strip().upper()] = value.strip("'\"")
-            continue
-        try:
-            out[section][key.strip().upper()] = float(value)
-        except ValueError:
-            raise ValueError(f"{source}: line {n}: {key.strip()} = {value!r} is not a number") from None
-    return out
-
-
-def tire_params_from_tir(path: str, **overrides) -> TireParams:
-    """TireParams from a PAC2002 tyre property file (``.tir``, the format tyre suppliers ship): the pure-slip
-    coefficients this model keeps and UNLOADED_RADIUS (``[UNITS] LENGTH`` in metres or mm); as for the JSON, the
-    asymmetric shifts, camber terms, FNOMIN and the scaling factors are not read (``fz_nominal`` follows the truck).
-    ValueError naming the file and the entry on a wrong format, a missing or non-numeric coefficient or one outside
-    the parameter's physical range (docs/parameters.md)."""
-    with open(path, encoding="utf-8") as f:
-        sections = parse_tir(f.read(), path)
-    fmt = str(sections.get("MODEL", {}).get("PROPERTY_FILE_FORMAT", "")).upper()
-    if fmt not in TIR_FORMATS:
-        raise ValueError(f"{path}: [MODEL] PROPERTY_FILE_FORMAT = {fmt or 'none'!r}: expected "
-                         f"{' or '.join(TIR_FORMATS)} (this model reads the PAC2002 pure-slip coefficients)")
-    unit = str(sections.get("UNITS", {}).get("LENGTH", "meter")).lower()
-    if unit not in _LENGTH:
-        raise ValueError(f"{path}: [UNITS] LENGTH = {unit!r}: expected meter or mm")
-    flat = {}
-    for entries in sections.values():
-        flat.update(entries)
-    kw = {}
+def tire_params_from_values(values: dict, source: str, **overrides) -> TireParams:
+    """TireParams from a tyre file's values (:data:`FILE_FIELDS`, as :mod:`hydrojax.io.tires` reads them; the other
+    fields keep their defaults), each checked against the parameter's physical range (docs/parameters.md):
+    ValueError naming ``source`` and the entry otherwise. ``overrides`` replace fields by name."""
     rows = {f.name: f.metadata for f in dataclasses.fields(TireParams)}
-    for key in _COEFS + ("UNLOADED_RADIUS",):
-        if key not in flat:
-            raise ValueError(f"{path}: no {key} (a PAC2002 file has it in its coefficient sections)")
-        v = flat[key]
-        if not isinstance(v, float):
-            raise ValueError(f"{path}: {key} = {v!r} is not a number")
-        name = "unloaded_radius" if key == "UNLOADED_RADIUS" else key
-        v = v * _LENGTH[unit] if key == "UNLOADED_RADIUS" else v
+    kw = {}
+    for name in FILE_FIELDS:
+        v = float(values[name])
         lo, hi = rows[name]["lo"], rows[name]["hi"]
         if not lo <= v <= hi:
-            raise ValueError(f"{path}: {key} = {v:g} is outside the physical range [{lo:g}, {hi:g}] of "
+            key = "UNLOADED_RADIUS" if name == "unloaded_radius" else name
+            raise ValueError(f"{source}: {key} = {v:g} is outside the physical range [{lo:g}, {hi:g}] of "
                              f"vehicle.tire.{name}")
         kw[name] = v
     kw.update(overrides)

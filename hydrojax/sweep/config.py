@@ -11,13 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..components import tire as ty
 from ..components.pump_motor_maps import load_map_csv
 from ..io.engine_maps import load_map_csv as load_engine_map, load_wot_csv
 from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, option, read, read_header, read_table
 from ..configs import fail as _fail, number as _number, table as _table
 from ..io.cycles import SHIPPED_CYCLES, CycleError, load_cycle
-from ..design import parameters
+from ..design import parameters, tire_from_file
 from ..handling import SUMMARY_METRICS
 from ..optimal import COMBINED_METRICS, CYCLE_METRICS
 from ..simulate import METRICS
@@ -389,7 +388,7 @@ def _check_metric(metric, scen_names, key, optimal=False):
 
 def _check_data(data):
     loaders = dict(engine_map=load_engine_map, engine_wot=load_wot_csv, wheel_pm_map=load_map_csv,
-                   pump_map=load_map_csv, tire=ty.tire_params_from_tir)
+                   pump_map=load_map_csv, tire=tire_from_file)
     for key in sorted(data):
         try:
             loaders[key](data[key])

@@ -20,10 +20,9 @@ import numpy as np
 import pandas as pd
 
 from .. import handling, optimal
-from ..components import tire as ty
 from ..components.pump_motor_maps import load_map_csv
 from ..conventional import ConventionalDesign, conventional_design
-from ..design import Design, check_rules, engine_from_files, from_values, paper_design
+from ..design import Design, check_rules, engine_from_files, from_values, paper_design, tire_from_file
 from ..devices import use_host_devices
 from ..fileio import read_json, write_atomic as _write_atomic
 from ..metrics import combined
@@ -72,7 +71,7 @@ def _user_data(items, x64) -> dict:
         if key in data:
             out[arg] = load_map_csv(data[key])
     if "tire" in data:
-        out["tire"] = ty.tire_params_from_tir(data["tire"])
+        out["tire"] = tire_from_file(data["tire"])
     return out
 
 
