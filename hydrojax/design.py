@@ -32,6 +32,7 @@ from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
 from .io.cycles import SHIPPED_CYCLES, load_cycle
+from .io import pump_motor_maps
 from .io.engine_maps import load_maps
 from .io.tires import TIRE_FILE, read_json, read_tir
 from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
@@ -91,6 +92,14 @@ def tire_from_file(path=None, **overrides) -> ty.TireParams:
     if path is None or str(path).lower().endswith(".json"):
         return ty.tire_params_from_values(read_json(path), str(path or TIRE_FILE), **overrides)
     return ty.tire_params_from_values(read_tir(path), str(path), **overrides)
+
+
+def loss_table_from_file(path=None) -> pm.LossTable:
+    """A pump/motor loss table: the shipped 55 cc/rev table (None) or a supplier's efficiency or loss map (a CSV path,
+    :mod:`hydrojax.io.pump_motor_maps`), for ``pump_motor_params(loss_model="table", table=...)``; scaled to each
+    machine's displacement as the model runs."""
+    grid = pump_motor_maps.load_loss_table() if path is None else pump_motor_maps.load_map_csv(path)
+    return pm.loss_table_from_arrays(*grid)
 
 
 def _factory(fn):

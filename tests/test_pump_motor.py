@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from hydrojax.components import pump_motor as pm
-from hydrojax.io.package import data_file, read_text
 from hydrojax.datagen import pump_motor_tables as gen
+from hydrojax.design import loss_table_from_file
+from hydrojax.io.package import data_file, read_text
+from hydrojax.io.pump_motor_maps import DEFAULT_TABLE
 from hydrojax.units import CC, MPA, RPM
 from tests.helpers import assert_vmap_equals_loop, cast, stack
 
@@ -175,7 +177,7 @@ def test_table_provider_matches_analytic_off_grid():
     T: the default set's t_loss is multilinear in (|x|, |omega|, dp), so only the CSV's 11 significant digits remain
     (rtol 1e-9). Q: bound above (~9e-8 m^3/s) plus CSV rounding; for dp >= 10 MPa the error is < 3e-4 of the orifice
     term, so 1e-3 of q_loss is a safe relative bound there."""
-    pa, pt = pm.pump_motor_params(), pm.pump_motor_params(loss_model="table")
+    pa, pt = pm.pump_motor_params(), pm.pump_motor_params(loss_model="table", table=loss_table_from_file())
     assert pt.table.displacement == pytest.approx(55 * CC, rel=1e-12)
     rng = np.random.default_rng(1)
     n = 2000
@@ -209,7 +211,7 @@ def test_table_with_churning_term_and_displacement_scaling():
     # (b) default table at 125 cc
     D = 125 * CC
     pa = pm.pump_motor_params(displacement=D)
-    pt = pm.pump_motor_params(loss_model="table").replace(displacement=D)
+    pt = pm.pump_motor_params(loss_model="table", table=loss_table_from_file()).replace(displacement=D)
     oa, ot = ev(pa, x, w, dp), ev(pt, x, w, dp)
     np.testing.assert_allclose(ot.t_loss, oa.t_loss, rtol=1e-9)        # Cv, Cf terms are linear in d
     s = D / (55 * CC)
@@ -228,7 +230,7 @@ def test_x_for_torque_inverts_evaluate():
     dp = rng.uniform(5, 40, 400) * MPA
     x_true = rng.uniform(-1, 1, 400)
     for p in (pm.pump_motor_params(), pm.pump_motor_params("manufacturer"),
-              pm.pump_motor_params(loss_model="table")):
+              pm.pump_motor_params(loss_model="table", table=loss_table_from_file())):
         c = pm.prepare(p)
         t = ev(p, x_true, w, dp).t_shaft
         x = x_for_t(p, t, w, dp)
@@ -296,7 +298,8 @@ def test_vmap_over_designs_equals_loop_float32():
     # jit around the vmapped function (eager vmap compiles primitive by primitive; same result)
     assert_vmap_equals_loop(jax.jit(step), (P, x, w, dp), n, rtol=1e-5)
     # table model: batched designs sharing the (stacked) shipped table
-    Pt = cast(stack([pm.pump_motor_params(loss_model="table").replace(displacement=d.displacement)
+    table = loss_table_from_file()
+    Pt = cast(stack([pm.pump_motor_params(loss_model="table", table=table).replace(displacement=d.displacement)
                      for d in designs]), jnp.float32)
     assert_vmap_equals_loop(ev, (Pt, x, w, dp), n, rtol=1e-5)
     # gradient w.r.t. the batched displacement is finite in float32
@@ -307,10 +310,10 @@ def test_vmap_over_designs_equals_loop_float32():
 def test_generator_is_deterministic_and_file_is_packaged():
     """Regenerating gives byte-identical text here (same numpy/libm); on another platform allow rtol 1e-9 per value
     (pow() may differ by an ulp, printed at 11 significant digits)."""
-    assert data_file(pm.DEFAULT_TABLE).is_file()                  # found through importlib.resources
-    shipped = read_text(pm.DEFAULT_TABLE)
+    assert data_file(DEFAULT_TABLE).is_file()                  # found through importlib.resources
+    shipped = read_text(DEFAULT_TABLE)
     assert gen.render(gen.generate()) == shipped
     assert len(shipped.encode()) < 1_000_000
-    t = pm.load_loss_table()
+    t = loss_table_from_file()
     assert t.q_loss.shape == (11, 13, 21) and t.t_loss.shape == (11, 13, 21)
     np.testing.assert_allclose(t.q_loss.values, gen.table_from_frame(gen.generate()).q_loss.values, rtol=1e-10)

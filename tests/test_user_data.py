@@ -10,8 +10,8 @@ import pytest
 
 from hydrojax.components import pump_motor as pm
 from hydrojax.components import tire as ty
-from hydrojax.components.pump_motor_maps import load_map_csv, parse_map_csv
-from hydrojax.design import tire_from_file
+from hydrojax.design import loss_table_from_file, tire_from_file
+from hydrojax.io.pump_motor_maps import parse_map_csv
 from hydrojax.io import tires
 from hydrojax.sweep.config import ConfigError, load_config
 from hydrojax.sweep.runner import build_design
@@ -37,7 +37,7 @@ def machine(table, displacement=107 * CC):
 
 
 def test_an_efficiency_map_gives_its_efficiencies_back_at_its_nodes_and_the_source_model_between_them():
-    table = load_map_csv(MAP)
+    table = loss_table_from_file(MAP)
     assert table.displacement == pytest.approx(107 * CC)
     r = rows()
     e = pm.efficiencies(machine(table), r[:, 0], r[:, 1] * RPM, r[:, 2] * BAR)
@@ -56,7 +56,7 @@ def test_an_efficiency_map_gives_its_efficiencies_back_at_its_nodes_and_the_sour
 
 
 def test_a_map_scales_to_the_design_displacement_as_the_shipped_table_does():
-    table = load_map_csv(MAP)
+    table = loss_table_from_file(MAP)
     big, small = machine(table), machine(table, 55 * CC)
     for args in ((0.5, 150.0, 2e7), (1.0, 300.0, 3e7)):
         qb, tb = pm.losses(big, *args)
@@ -65,7 +65,7 @@ def test_a_map_scales_to_the_design_displacement_as_the_shipped_table_does():
 
 
 def test_a_loss_map_of_the_shipped_table_loads_to_the_shipped_table(tmp_path):
-    shipped = pm.load_loss_table()
+    shipped = loss_table_from_file()
     ax = [shipped.q_loss.axis(k) for k in range(3)]
     lines = [f"# displacement_cc_rev: {shipped.displacement / CC:.6g}", "speed_rpm,dp_bar,x,q_loss_lpm,t_loss_nm"]
     for i, x in enumerate(ax[0]):
@@ -76,7 +76,7 @@ def test_a_loss_map_of_the_shipped_table_loads_to_the_shipped_table(tmp_path):
                              f"{float(shipped.t_loss.values[i, j, k])!r}")
     f = tmp_path / "loss.csv"
     f.write_text("\n".join(lines[:2] + lines[:1:-1]) + "\n")           # rows in any order
-    got = load_map_csv(str(f))
+    got = loss_table_from_file(str(f))
     for a, b in ((got.q_loss, shipped.q_loss), (got.t_loss, shipped.t_loss)):
         assert a.shape == b.shape
         np.testing.assert_allclose(a.origin, b.origin, atol=1e-9)
@@ -89,7 +89,7 @@ def test_uneven_axes_are_resampled_exactly_at_the_nodes_and_a_pump_map_inverts_i
     keep = [ln for ln in text if not ln[0].isdigit() or ln.split(",")[0] not in ("1500", "2500")]
     f = tmp_path / "uneven.csv"
     f.write_text("\n".join(keep) + "\n")                               # speeds 500, 1000, 2000, 3000
-    table = load_map_csv(str(f))
+    table = loss_table_from_file(str(f))
     np.testing.assert_allclose(table.q_loss.axis(1) / RPM, np.arange(500.0, 3001.0, 500.0))
     r = rows(str(f))
     e = pm.efficiencies(machine(table), r[:, 0], r[:, 1] * RPM, r[:, 2] * BAR)
@@ -99,7 +99,7 @@ def test_uneven_axes_are_resampled_exactly_at_the_nodes_and_a_pump_map_inverts_i
     pump = tmp_path / "pump.csv"
     pump.write_text(open(MAP).read().replace("# mode: motor", "# mode: pump"))
     r = rows()
-    e = pm.efficiencies(machine(load_map_csv(str(pump))), -r[:, 0], r[:, 1] * RPM, r[:, 2] * BAR)
+    e = pm.efficiencies(machine(loss_table_from_file(str(pump))), -r[:, 0], r[:, 1] * RPM, r[:, 2] * BAR)
     assert not bool(np.any(e.motoring))
     np.testing.assert_allclose(e.eta_v, r[:, 3], rtol=2e-5)
     np.testing.assert_allclose(e.eta_m, r[:, 4], rtol=2e-5)
@@ -175,7 +175,7 @@ def test_a_sweep_designs_with_the_users_files_and_names_a_bad_one(tmp_path):
     assert float(d.vehicle.tire.PDX1) == 1.05 and float(d.vehicle.tire.fz_nominal) > 0     # the truck's load kept
     # the machine's losses are the map's scaled to 60 cc/rev
     q, t = pm.losses(d.wheel_pm, 0.5, 150.0, 2e7)
-    q0, t0 = pm.losses(machine(load_map_csv(MAP)), 0.5, 150.0, 2e7)
+    q0, t0 = pm.losses(machine(loss_table_from_file(MAP)), 0.5, 150.0, 2e7)
     np.testing.assert_allclose([q, t], np.array([q0, t0]) * 60 / 107, rtol=1e-5)
     lines = open(MAP).read().splitlines()
     first = next(i for i, ln in enumerate(lines) if ln[0].isdigit())

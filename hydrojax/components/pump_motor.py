@@ -38,22 +38,19 @@ analytic model costs three square roots and one division.
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 
 import jax.numpy as jnp
-import numpy as np
 
-from ..io.package import read_text
 from ..numerics import lag_step, safe_sqrt
 from ..params import param, pytree_dataclass, state, static
 from ..tables import RegularTable, interp, make_table
 from ..units import CC, MPA, RPM
 
-__all__ = ["LOSS_SETS", "LOSS_MODELS", "DEFAULT_TABLE", "PumpMotorParams", "LossTable", "PumpMotorConst",
-           "PumpMotorOut", "LossParts", "Efficiencies", "loss_set", "pump_motor_params", "rated_speed", "rated_speed_for",
-           "prepare", "losses", "evaluate", "loss_parts", "x_for_torque", "actuator_step", "efficiencies", "load_loss_table",
-           "loss_table_from_arrays", "parse_loss_table_csv"]
+__all__ = ["LOSS_SETS", "LOSS_MODELS", "PumpMotorParams", "LossTable", "PumpMotorConst", "PumpMotorOut",
+           "LossParts", "Efficiencies", "loss_set", "pump_motor_params", "rated_speed", "rated_speed_for", "prepare",
+           "losses", "evaluate", "loss_parts", "x_for_torque", "actuator_step", "efficiencies",
+           "loss_table_from_arrays"]
 
 # Wilson / McCandlish-Dorey loss coefficients (dimensionless), SPEC §3.2.
 LOSS_SETS = {
@@ -64,7 +61,6 @@ LOSS_SETS = {
     "manufacturer": dict(c_s=4.26e-9, c_st=0.0, c_v=2.35e4, c_f=0.0537, c_h=53.6),
 }
 LOSS_MODELS = ("analytic", "table")
-DEFAULT_TABLE = "pump_motor/pm55_pourmovahed_uw.csv"
 
 
 def loss_set(name: str) -> dict:
@@ -119,20 +115,17 @@ class PumpMotorParams:
 
 def pump_motor_params(loss_set_name: str = "pourmovahed_uw", loss_model: str = "analytic",
                       **overrides) -> PumpMotorParams:
-    """Parameters with a named loss set; ``loss_model="table"`` attaches ``table=`` if given, else the shipped
-    55 cc/rev table of the default set and oil. Other sets or oils need their own table, passed as ``table=``
-    (``hydrojax.datagen.pump_motor_tables.table_for(params)`` generates one in memory; the generator sits above the
-    components, so this module never imports it)."""
+    """Parameters with a named loss set; ``loss_model="table"`` attaches ``table=`` (a :class:`LossTable`: the
+    shipped 55 cc/rev table of the default set and oil, ``hydrojax.design.loss_table_from_file()``; for other sets
+    or oils ``hydrojax.datagen.pump_motor_tables.table_for(params)`` generates one in memory)."""
     coeffs = loss_set(loss_set_name)
     p = PumpMotorParams(**{**coeffs, **overrides})
     if loss_model == "table":
         table = overrides.get("table")
         if table is None:
-            if loss_set_name != "pourmovahed_uw" or {"rho", "nu", "beta"} & set(overrides):
-                raise ValueError(f"loss_model='table' for loss set {loss_set_name!r} or another oil needs table=: "
-                                 "the shipped table is pourmovahed_uw with the default oil "
-                                 "(hydrojax.datagen.pump_motor_tables.table_for(params) generates one)")
-            table = load_loss_table()
+            raise ValueError("loss_model='table' needs table=: the shipped table (pourmovahed_uw, the default oil) is "
+                             "hydrojax.design.loss_table_from_file(), a supplier's map loss_table_from_file(path); "
+                             "hydrojax.datagen.pump_motor_tables.table_for(params) generates one for other sets")
         p = p.replace(table=table, loss_model="table")
     elif loss_model != "analytic":
         raise ValueError(f"loss_model {loss_model!r} not one of {LOSS_MODELS}")
@@ -189,7 +182,7 @@ def _losses_from_parts(p, c, ax, aw, omega, dp):
     if p.loss_model == "table":
         if p.table is None:
             raise ValueError("PumpMotorParams.loss_model == 'table' needs a LossTable in .table "
-                             "(use pump_motor_params(loss_model='table') or load_loss_table())")
+                             "(use pump_motor_params(loss_model='table', table=hydrojax.design.loss_table_from_file()))")
         q_loss = jnp.sign(dp) * interp(p.table.q_loss, ax, aw, adp) * c.table_scale
         t_loss = interp(p.table.t_loss, ax, aw, adp) * c.table_scale
         return q_loss, t_loss
@@ -330,35 +323,3 @@ def loss_table_from_arrays(abs_x, abs_omega, dp, q_loss, t_loss, displacement) -
     """A :class:`LossTable` from axis vectors (evenly spaced, increasing) and value grids of shape (nx, nw, np)."""
     return LossTable(q_loss=make_table([abs_x, abs_omega, dp], q_loss),
                      t_loss=make_table([abs_x, abs_omega, dp], t_loss), displacement=float(displacement))
-
-
-def parse_loss_table_csv(text: str) -> LossTable:
-    """Parse the loss-table CSV format (``# key: value`` header lines, then columns
-    abs_x, abs_omega_rad_s, dp_pa, q_loss_m3_s, t_loss_nm; one row per grid node)."""
-    meta = {}
-    lines = text.splitlines()
-    for line in lines:
-        if line.startswith("#"):
-            key, _, value = line[1:].partition(":")
-            meta[key.strip()] = value.strip()
-    data_lines = [ln for ln in lines if ln and not ln.startswith("#")]
-    header = [h.strip() for h in data_lines[0].split(",")]
-    expected = ["abs_x", "abs_omega_rad_s", "dp_pa", "q_loss_m3_s", "t_loss_nm"]
-    if header != expected:
-        raise ValueError(f"loss table columns {header}, expected {expected}")
-    rows = np.loadtxt(io.StringIO("\n".join(data_lines[1:])), delimiter=",", ndmin=2)
-    if "displacement_m3_rev" not in meta:
-        raise ValueError("loss table lacks the '# displacement_m3_rev: ...' header line")
-    axes = [np.unique(rows[:, k]) for k in range(3)]
-    shape = tuple(len(a) for a in axes)
-    if rows.shape[0] != int(np.prod(shape)):
-        raise ValueError(f"loss table has {rows.shape[0]} rows, expected a full grid {shape}")
-    order = np.lexsort((rows[:, 2], rows[:, 1], rows[:, 0]))
-    rows = rows[order]
-    return loss_table_from_arrays(*axes, rows[:, 3].reshape(shape), rows[:, 4].reshape(shape),
-                                  float(meta["displacement_m3_rev"]))
-
-
-def load_loss_table(relpath: str = DEFAULT_TABLE) -> LossTable:
-    """Load a shipped loss table (``hydrojax/data/<relpath>``, through importlib.resources)."""
-    return parse_loss_table_csv(read_text(relpath))

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..components.pump_motor import DEFAULT_TABLE, PumpMotorParams, loss_set, loss_table_from_arrays
+from ..components.pump_motor import PumpMotorParams, loss_set, loss_table_from_arrays
+from ..io.pump_motor_maps import DEFAULT_TABLE
 from ..units import CC, MPA, RPM
 
 __all__ = ["GRID", "COLUMNS", "generate", "render", "table_from_frame", "table_for", "output_path", "main"]

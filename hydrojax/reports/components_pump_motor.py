@@ -13,6 +13,7 @@ import numpy as np
 
 from ..components import line
 from ..components import pump_motor as pm
+from ..design import loss_table_from_file
 from ..fileio import pyplot, save_figure
 from ..units import CC, MPA, RPM
 
@@ -53,7 +54,7 @@ def table_error(n: int = 20000, seed: int = 0, displacement=55.0 * CC) -> dict:
     """Shipped table (scaled by D/55 cc) vs the analytic model at random off-grid points within the grid."""
     with jax.enable_x64(True):
         pa = pm.pump_motor_params(displacement=displacement)
-        pt = pm.pump_motor_params(loss_model="table").replace(displacement=displacement)
+        pt = pm.pump_motor_params(loss_model="table", table=loss_table_from_file()).replace(displacement=displacement)
         rng = np.random.default_rng(seed)
         x, w = rng.uniform(-1, 1, n), rng.uniform(-6000 * RPM, 6000 * RPM, n)
         dp = rng.uniform(0, 40 * MPA, n)

@@ -11,12 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..components.pump_motor_maps import load_map_csv
 from ..io.engine_maps import load_map_csv as load_engine_map, load_wot_csv
 from ..configs import CATEGORICAL, ConfigError, config_files, divides_second, option, read, read_header, read_table
 from ..configs import fail as _fail, number as _number, table as _table
 from ..io.cycles import SHIPPED_CYCLES, CycleError, load_cycle
-from ..design import parameters, tire_from_file
+from ..design import loss_table_from_file, parameters, tire_from_file
 from ..handling import SUMMARY_METRICS
 from ..optimal import COMBINED_METRICS, CYCLE_METRICS
 from ..simulate import METRICS
@@ -49,7 +48,7 @@ class Data:
                                        "(hydrojax.components.engine)")
     engine_wot: str | None = option(None, "engine wide-open-throttle torque curve, CSV speed_rpm,torque_nm")
     wheel_pm_map: str | None = option(None, "a supplier's efficiency or loss map of the wheel pump/motors "
-                                         "(hydrojax.components.pump_motor_maps; the machines then use the table loss "
+                                         "(hydrojax.io.pump_motor_maps; the machines then use the table loss "
                                          "model, scaled to each design's displacement)")
     pump_map: str | None = option(None, "... and of the engine pump")
     tire: str | None = option(None, "a PAC2002 tyre property file (.tir; its pure-slip coefficients and unloaded "
@@ -387,8 +386,8 @@ def _check_metric(metric, scen_names, key, optimal=False):
 
 
 def _check_data(data):
-    loaders = dict(engine_map=load_engine_map, engine_wot=load_wot_csv, wheel_pm_map=load_map_csv,
-                   pump_map=load_map_csv, tire=tire_from_file)
+    loaders = dict(engine_map=load_engine_map, engine_wot=load_wot_csv, wheel_pm_map=loss_table_from_file,
+                   pump_map=loss_table_from_file, tire=tire_from_file)
     for key in sorted(data):
         try:
             loaders[key](data[key])

@@ -20,9 +20,9 @@ import numpy as np
 import pandas as pd
 
 from .. import handling, optimal
-from ..components.pump_motor_maps import load_map_csv
 from ..conventional import ConventionalDesign, conventional_design
-from ..design import Design, check_rules, engine_from_files, from_values, paper_design, tire_from_file
+from ..design import (Design, check_rules, engine_from_files, from_values, loss_table_from_file, paper_design,
+                      tire_from_file)
 from ..devices import use_host_devices
 from ..fileio import read_json, write_atomic as _write_atomic
 from ..metrics import combined
@@ -69,7 +69,7 @@ def _user_data(items, x64) -> dict:
         out["engine"] = engine_from_files(data.get("engine_map"), data.get("engine_wot"))
     for key, arg in (("wheel_pm_map", "wheel_pm_table"), ("pump_map", "pump_table")):
         if key in data:
-            out[arg] = load_map_csv(data[key])
+            out[arg] = loss_table_from_file(data[key])
     if "tire" in data:
         out["tire"] = tire_from_file(data["tire"])
     return out

@@ -1,5 +1,7 @@
-"""A supplier's pump/motor map (CSV) as the :class:`~hydrojax.components.pump_motor.LossTable` the table loss model
-interpolates (``[data] wheel_pm_map`` / ``pump_map`` of a sweep). The map is scaled to each design's displacement
+"""Pump/motor loss tables as files: a supplier's map (CSV; ``[data] wheel_pm_map`` / ``pump_map`` of a sweep) and
+the shipped loss table (``hydrojax/data/pump_motor/``), each read into the :class:`LossGrid` (axes and loss grids)
+from which :func:`hydrojax.components.pump_motor.loss_table_from_arrays` builds the table the loss model
+interpolates (:func:`hydrojax.design.loss_table_from_file` does both). The map is scaled to each design's displacement
 as the shipped table is (losses times D / D_map, :func:`hydrojax.components.pump_motor.prepare`).
 
 File format: ``#`` comment lines, among them ``# displacement_cc_rev: <D>`` (required: the unit the data were measured
@@ -21,14 +23,19 @@ linearly onto the even grid of their smallest step (exact at the map's nodes).
 """
 from __future__ import annotations
 
+import io
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from ..units import BAR, CC, RPM
-from .pump_motor import LossTable, loss_table_from_arrays
+from .package import read_text
 
-__all__ = ["load_map_csv", "parse_map_csv", "EFFICIENCY_COLUMNS", "LOSS_COLUMNS", "MAX_AXIS_POINTS"]
+__all__ = ["LossGrid", "load_map_csv", "parse_map_csv", "parse_loss_table_csv", "load_loss_table", "DEFAULT_TABLE",
+           "EFFICIENCY_COLUMNS", "LOSS_COLUMNS", "MAX_AXIS_POINTS"]
+
+DEFAULT_TABLE = "pump_motor/pm55_pourmovahed_uw.csv"
 
 EFFICIENCY_COLUMNS = ("speed_rpm", "dp_bar", "x", "eta_vol", "eta_mech")
 LOSS_COLUMNS = ("speed_rpm", "dp_bar", "x", "q_loss_lpm", "t_loss_nm")
@@ -36,13 +43,25 @@ MAX_AXIS_POINTS = 201       # an axis resampled finer than this is refused (a ma
 LPM = 1e-3 / 60.0           # m^3/s per L/min
 
 
-def load_map_csv(path: str) -> LossTable:
+class LossGrid(NamedTuple):
+    """A loss table's data: evenly spaced, increasing axes (|x|, |omega| rad/s, dp Pa), leakage (m^3/s) and loss torque
+    (N m) on their grid (nx, nw, np), and the displacement (m^3/rev) it was measured on; the arguments of
+    :func:`hydrojax.components.pump_motor.loss_table_from_arrays`, in order."""
+    abs_x: np.ndarray
+    abs_omega: np.ndarray
+    dp: np.ndarray
+    q_loss: np.ndarray
+    t_loss: np.ndarray
+    displacement: float
+
+
+def load_map_csv(path: str) -> LossGrid:
     """Read a pump/motor map file (module docstring); ValueError naming the file and the row on bad data."""
     with open(path, encoding="utf-8") as f:
         return parse_map_csv(f.read(), path)
 
 
-def parse_map_csv(text: str, source: str = "<map>") -> LossTable:
+def parse_map_csv(text: str, source: str = "<map>") -> LossGrid:
     meta, rows, header = {}, [], None
     for n, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -134,7 +153,7 @@ def parse_map_csv(text: str, source: str = "<map>") -> LossTable:
     return _even(axes, q_loss, t_loss, d_cc * CC, source)
 
 
-def _even(axes, q_loss, t_loss, displacement, source) -> LossTable:
+def _even(axes, q_loss, t_loss, displacement, source) -> LossGrid:
     """The table on evenly spaced axes: as given where they are, else resampled linearly at the smallest step."""
     from scipy.interpolate import RegularGridInterpolator  # heavy: scipy only to resample an uneven map
     names = ("x", "speed", "dp")
@@ -152,11 +171,11 @@ def _even(axes, q_loss, t_loss, displacement, source) -> LossTable:
                              f"(at most {MAX_AXIS_POINTS}): space its values more evenly")
         new.append(np.linspace(a[0], a[-1], n))
     if all(len(a) == len(b) for a, b in zip(axes, new)):
-        return loss_table_from_arrays(*axes, q_loss, t_loss, displacement)
+        return LossGrid(*axes, q_loss, t_loss, float(displacement))
     points = np.stack(np.meshgrid(*new, indexing="ij"), axis=-1)
     q = RegularGridInterpolator(axes, q_loss)(points)
     t = RegularGridInterpolator(axes, t_loss)(points)
-    return loss_table_from_arrays(*new, q, t, displacement)
+    return LossGrid(*new, q, t, float(displacement))
 
 
 def _is_number(s: str) -> bool:
@@ -174,3 +193,35 @@ def _meta_number(meta, key, source) -> float:
     except ValueError:
         raise ValueError(f"{source}: line {n}: {key} = {value!r} is not a number") from None
 
+
+# ---- the shipped loss-table format (hydrojax.datagen.pump_motor_tables writes it) ---------------------------------
+
+def parse_loss_table_csv(text: str) -> LossGrid:
+    """Parse the loss-table CSV format (``# key: value`` header lines, then columns
+    abs_x, abs_omega_rad_s, dp_pa, q_loss_m3_s, t_loss_nm; one row per grid node)."""
+    meta = {}
+    lines = text.splitlines()
+    for line in lines:
+        if line.startswith("#"):
+            key, _, value = line[1:].partition(":")
+            meta[key.strip()] = value.strip()
+    data_lines = [ln for ln in lines if ln and not ln.startswith("#")]
+    header = [h.strip() for h in data_lines[0].split(",")]
+    expected = ["abs_x", "abs_omega_rad_s", "dp_pa", "q_loss_m3_s", "t_loss_nm"]
+    if header != expected:
+        raise ValueError(f"loss table columns {header}, expected {expected}")
+    rows = np.loadtxt(io.StringIO("\n".join(data_lines[1:])), delimiter=",", ndmin=2)
+    if "displacement_m3_rev" not in meta:
+        raise ValueError("loss table lacks the '# displacement_m3_rev: ...' header line")
+    axes = [np.unique(rows[:, k]) for k in range(3)]
+    shape = tuple(len(a) for a in axes)
+    if rows.shape[0] != int(np.prod(shape)):
+        raise ValueError(f"loss table has {rows.shape[0]} rows, expected a full grid {shape}")
+    order = np.lexsort((rows[:, 2], rows[:, 1], rows[:, 0]))
+    rows = rows[order]
+    return LossGrid(*axes, rows[:, 3].reshape(shape), rows[:, 4].reshape(shape), float(meta["displacement_m3_rev"]))
+
+
+def load_loss_table(relpath: str = DEFAULT_TABLE) -> LossGrid:
+    """Load a shipped loss table (``hydrojax/data/<relpath>``, through importlib.resources)."""
+    return parse_loss_table_csv(read_text(relpath))
