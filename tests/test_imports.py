@@ -184,3 +184,26 @@ def test_importing_any_module_reads_no_file():
     out = subprocess.run([sys.executable, "-c", _NO_READS], capture_output=True, text=True, check=True,
                          cwd=PACKAGE.parent)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+_READERS = {"open", "read_text", "read_bytes", "load_json", "data_file", "loadtxt", "genfromtxt", "read_csv"}
+
+
+def file_reads(package: pathlib.Path) -> list[str]:
+    """``file:line name`` of every call of a file reader (:data:`_READERS`) in the modules under ``package``."""
+    out = []
+    for path in sorted(package.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call):
+                name = getattr(node.func, "id", getattr(node.func, "attr", ""))
+                if name in _READERS:
+                    out.append(f"{path.name}:{node.lineno} {name}")
+    return out
+
+
+def test_the_components_read_no_file(tmp_path):
+    """The physics takes arrays and tables; reading files is hydrojax.io's (README "Layout"). The check fails on a
+    component that opens a file."""
+    assert file_reads(PACKAGE / "components") == []
+    (tmp_path / "part.py").write_text("def table(path):\n    with open(path) as f:\n        return f.read()\n")
+    assert file_reads(tmp_path) == ["part.py:2 open"]
