@@ -111,6 +111,8 @@ def _check(f, value, name):
         fail(f"{name} = {value!r}: expected {' or '.join(_what(k) for k in kinds)}")
     if kind == "float":
         value = number(value, name)
+    elif kind == "list[float]":
+        value = [number(v, f"{name}[{i}]") for i, v in enumerate(value)]
     m = f.metadata
     if m.get("choices") is not None and kind in ("str", "list[str]"):
         for v in value if kind == "list[str]" else [value]:

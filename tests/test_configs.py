@@ -27,8 +27,9 @@ class Table:
 
 
 def test_a_table_takes_its_defaults_and_checks_what_is_given():
-    t = read(Table, {"needed": "n", "step": 1, "either": {"k": 1}}, "t")
-    assert t == Table(needed="n", step=1.0, either={"k": 1}) and isinstance(t.step, float)
+    t = read(Table, {"needed": "n", "step": 1, "levels": [1, 2.0], "either": {"k": 1}}, "t")
+    assert t == Table(needed="n", step=1.0, levels=[1.0, 2.0], either={"k": 1}) and isinstance(t.step, float)
+    assert all(isinstance(x, float) for x in t.levels)
     assert read_table(Table, {"t": {"needed": "n"}}, "t") == Table(needed="n")
     assert Table(needed="n").names == ["x"] and Table(needed="n").names is not Table(needed="m").names
 
@@ -47,6 +48,7 @@ def test_a_table_takes_its_defaults_and_checks_what_is_given():
     ({"names": ["x", "z"]}, "t.names = ['x', 'z']: expected each of them one of 'x', 'y'"),
     ({"names": "x"}, "t.names = 'x': expected a list of strings"),
     ({"levels": [1.0, 3.0]}, "t.levels = [1.0, 3.0]: expected a number <= 2"),
+    ({"levels": [1.0, float("nan")]}, "t.levels[1] = nan: expected a finite number"),
     ({"either": 3}, "t.either = 3: expected true or false or a table"),
     ({"odd": 2}, "t.odd = 2: expected an odd integer"),
 ])
