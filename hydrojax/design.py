@@ -31,15 +31,16 @@ from .control.allocation import AllocationParams
 from .control.driver import DriverParams
 from .control.power_management import PowerManagementParams
 from .control.vsc import VSCParams
-from .io.cycles import SHIPPED_CYCLES, load_cycle
 from .io import pump_motor_maps
+from .io.cycles import SHIPPED_CYCLES, load_cycle
 from .io.engine_maps import load_maps
 from .io.tires import TIRE_FILE, read_json, read_tir
 from .params import get_path, param, param_rows, pytree_dataclass, replace_paths
 from .units import CC, MPA
 
 __all__ = ["Design", "LayoutParams", "HydraulicsParams", "LAYOUTS", "LOSS_SETS", "paper_design", "from_values",
-           "resolve", "mass_breakdown", "parameters", "check_rules", "stack_designs", "unstack_designs", "batch_size"]
+           "resolve", "mass_breakdown", "parameters", "check_rules", "stack_designs", "unstack_designs", "batch_size",
+           "engine_from_files", "tire_from_file", "loss_table_from_file"]
 
 LAYOUTS = ("4WD", "FWD", "FWD-110")
 LOSS_SETS = tuple(sorted(pm.LOSS_SETS))
