@@ -3,6 +3,7 @@ commands write: a command writes into, replaces or deletes only a folder that is
 hydrojax (recognised by the marker file it writes there first), never a user's own."""
 from __future__ import annotations
 
+import argparse
 import errno
 import io
 import json
@@ -10,12 +11,13 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 
 from .version import __version__
 
-__all__ = ["write_atomic", "pyplot", "save_figure", "versions", "MARKER", "OutputError", "write_marker", "read_marker",
-           "read_json", "output_entries", "check_output", "check_file", "check_writable", "remove_output",
-           "stage_folder", "swap_in", "os_error", "run_cli"]
+__all__ = ["write_atomic", "report_file_cli", "pyplot", "save_figure", "versions", "MARKER", "OutputError",
+           "write_marker", "read_marker", "read_json", "output_entries", "check_output", "check_file",
+           "check_writable", "remove_output", "stage_folder", "swap_in", "os_error", "run_cli"]
 
 MARKER = ".hydrojax-output"       # JSON {tool, hydrojax, ...}: this folder is hydrojax output and may be replaced
 _LEGACY = {"run.json": {"config", "package_versions"},            # what hydrojax wrote before the marker
@@ -86,6 +88,24 @@ def run_cli(prog: str, main, argv) -> int:
         msg, code = os_error(e), 1
     print(f"{prog}: error: {msg}", file=sys.stderr)
     return code
+
+
+def report_file_cli(prog: str, doc: str, default_out: str, header: str, build, argv) -> int:
+    """The command of a report that is one file (``docs/parameters.md``, ``docs/configs.md``,
+    ``reports/components.md``): ``--out FILE`` (default ``default_out``), refused unless FILE is absent or starts with
+    ``header`` (never a file it did not write) and checked writable before ``build()`` computes its text, which is
+    then written atomically; errors as :func:`run_cli`."""
+    def _main(argv) -> int:
+        ap = argparse.ArgumentParser(prog=f"python -m {prog}", description=doc.splitlines()[0])
+        ap.add_argument("--out", default=default_out, help="output markdown file")
+        args = ap.parse_args(argv)
+        check_file(args.out, header)
+        check_writable(os.path.dirname(os.path.abspath(args.out)))
+        t0 = time.perf_counter()
+        write_atomic(args.out, build())
+        print(f"wrote {args.out} in {time.perf_counter() - t0:.1f} s")
+        return 0
+    return run_cli(prog, _main, argv)
 
 
 def write_marker(folder: str, tool: str, **facts) -> None:

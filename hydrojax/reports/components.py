@@ -5,13 +5,11 @@ the independent nitrogen reference).
 """
 from __future__ import annotations
 
-import argparse
 import importlib
 import os
 import sys
-import time
 
-from ..fileio import check_file, check_writable, run_cli, write_atomic
+from ..fileio import report_file_cli
 
 SECTIONS = ("accumulator", "pump_motor", "engine")
 HEADER = "# Component figures"
@@ -28,20 +26,8 @@ def build() -> str:
 
 
 def main(argv=None) -> int:
-    return run_cli("hydrojax.reports.components", _main, argv)
-
-
-def _main(argv) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.components", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=os.path.join("reports", "components.md"), help="output markdown file")
-    args = ap.parse_args(argv)
-    check_file(args.out, HEADER)                # before the figures are computed: never a file it did not write
-    check_writable(os.path.dirname(os.path.abspath(args.out)))
-    t0 = time.perf_counter()
-    text = build()
-    write_atomic(args.out, text)
-    print(f"wrote {args.out} in {time.perf_counter() - t0:.1f} s")
-    return 0
+    return report_file_cli("hydrojax.reports.components", __doc__, os.path.join("reports", "components.md"), HEADER,
+                           build, argv)
 
 
 if __name__ == "__main__":

@@ -5,12 +5,11 @@ Usage: ``python -m hydrojax.reports.configs [--out docs/configs.md]``.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
 from ..configs import Header, reference
-from ..fileio import check_file, check_writable, run_cli, write_atomic
+from ..fileio import report_file_cli
 from ..sweep import config as sweep_config
 from ..tune import config as tune_config
 
@@ -47,18 +46,8 @@ def render() -> str:
 
 
 def main(argv=None) -> int:
-    return run_cli("hydrojax.reports.configs", _main, argv)
-
-
-def _main(argv) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.configs", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=os.path.join("docs", "configs.md"))
-    args = ap.parse_args(argv)
-    check_file(args.out, HEADER)                # never a file it did not write
-    check_writable(os.path.dirname(os.path.abspath(args.out)))
-    write_atomic(args.out, render())
-    print(f"wrote {args.out}")
-    return 0
+    return report_file_cli("hydrojax.reports.configs", __doc__, os.path.join("docs", "configs.md"), HEADER,
+                           render, argv)
 
 
 if __name__ == "__main__":
