@@ -100,7 +100,10 @@ def _accepts(kind, value) -> bool:
 
 
 def _what(kind) -> str:
-    return f"a list of {_KINDS[kind[5:-1]][0][2:]}s" if kind.startswith("list[") else _KINDS[kind][0]
+    """What a kind accepts, in words ("a number", "a list of integers")."""
+    if kind.startswith("list["):
+        return f"a list of {_KINDS[kind[5:-1]][0].split(' ', 1)[1]}s"
+    return _KINDS[kind][0]
 
 
 def _check(f, value, name):
@@ -249,11 +252,12 @@ def config_files(path: str) -> list[str]:
 class Header:
     """The top level of every config (sweeps and ``hydrojax.tune``), beside its tables."""
     name: str = option(doc="the study's name: its output folder is reports/sweeps/<name>/ (a sweep) or reports/tune/"
-                        "<name>/ (a tuning) unless --out", rule=(lambda n: bool(n) and not any(c in n for c in "/\\"),
-                                                                "a non-empty string without slashes"))
+                           "<name>/ (a tuning) unless --out",
+                       rule=(lambda n: bool(n) and not any(c in n for c in "/\\"),
+                             "a non-empty string without slashes"))
     include: list[str] = option([], "TOML files whose [base] tables merge under this file's [base] (paths relative to "
-                                 "this file; later files and this file's own [base] win; an included file's own "
-                                 "includes merge under its [base]; a file reached twice is an error)")
+                                    "this file; later files and this file's own [base] win; an included file's own "
+                                    "includes merge under its [base]; a file reached twice is an error)")
 
 
 def read_header(path: str, top_keys) -> tuple[dict, str, str, dict]:

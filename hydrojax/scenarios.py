@@ -17,9 +17,11 @@ from .params import pytree_dataclass, state, static
 from .models.base import FULL, STRAIGHT, Groups
 from .units import DEG, KMH, MPH
 
-__all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "LABELS"]
+__all__ = ["Scenario", "drive_cycle", "acceleration", "sine_with_dwell", "slowly_increasing_steer", "LABELS",
+           "MANEUVER_DRIVERS"]
 
 LABELS = {"udds": "city", "fuds": "city", "hwfet": "highway"}
+MANEUVER_DRIVERS = ("coast", "hold", "speed_pi")     # the maneuvers' drivers (sine_with_dwell's driver=); coast first
 
 
 @pytree_dataclass
@@ -90,7 +92,7 @@ def acceleration(duration_s: float = 30.0, soc0=float("nan"), pedal=1.0,
 
 
 def _check_driver(driver):
-    if driver not in ("hold", "speed_pi", "coast"):
+    if driver not in MANEUVER_DRIVERS:
         raise ValueError(f"driver = {driver!r}: expected 'hold' (entry throttle held), 'speed_pi' (closed-loop speed "
                          f"hold) or 'coast' (throttle released)")
 

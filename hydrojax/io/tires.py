@@ -87,6 +87,6 @@ def read_tir(path: str) -> dict[str, float]:
         v = flat[key]
         if not isinstance(v, float):
             raise ValueError(f"{path}: {key} = {v!r} is not a number")
-        out["unloaded_radius" if key == "UNLOADED_RADIUS" else key] = v * _LENGTH[unit] if key == "UNLOADED_RADIUS" \
-            else v
+        out[key] = v
+    out["unloaded_radius"] = out.pop("UNLOADED_RADIUS") * _LENGTH[unit]
     return out

@@ -18,6 +18,7 @@ from ..io.cycles import SHIPPED_CYCLES, CycleError, load_cycle
 from ..design import loss_table_from_file, parameters, tire_from_file
 from ..handling import SUMMARY_METRICS
 from ..optimal import COMBINED_METRICS, CYCLE_METRICS
+from ..scenarios import MANEUVER_DRIVERS
 from ..simulate import METRICS
 from ..tune.config import ConfigError as TuneError
 from ..tune.config import load_config as load_tune
@@ -33,7 +34,6 @@ QMC = {"lhs": "LatinHypercube", "sobol": "Sobol", "halton": "Halton"}     # meth
 OPTIMIZATIONS = ("random-cd", "lloyd")
 DISCREPANCY_MAX = 16384     # samples up to which run.json's centred L2 discrepancy is computed (O(n^2 k))
 FIDELITIES = ("dynamic", "quasi_static", "screen")
-DRIVERS = ("coast", "hold", "speed_pi")
 OPS = ("==", "!=", "<", "<=", ">", ">=")
 METRIC_SCENARIOS = ("combined",)
 
@@ -45,11 +45,11 @@ class Data:
     """``[data]``: optional user data files (paths relative to the config). A bad file stops the config with the
     file, the line and what is wrong."""
     engine_map: str | None = option(None, "engine fuel map, CSV speed_rpm,torque_nm,fuel_gps on a grid "
-                                       "(hydrojax.components.engine)")
+                                          "(hydrojax.components.engine)")
     engine_wot: str | None = option(None, "engine wide-open-throttle torque curve, CSV speed_rpm,torque_nm")
     wheel_pm_map: str | None = option(None, "a supplier's efficiency or loss map of the wheel pump/motors "
-                                         "(hydrojax.io.pump_motor_maps; the machines then use the table loss "
-                                         "model, scaled to each design's displacement)")
+                                            "(hydrojax.io.pump_motor_maps; the machines then use the table loss "
+                                            "model, scaled to each design's displacement)")
     pump_map: str | None = option(None, "... and of the engine pump")
     tire: str | None = option(None, "a PAC2002 tyre property file (.tir; its pure-slip coefficients and unloaded "
                                     "radius)")
@@ -63,13 +63,13 @@ class Variations:
     categorical choices (layout, loss_set, chassis) to lists, crossed with everything. The designs: every discrete
     combination (the last key fastest), each with every continuous sample."""
     method: str = option("lhs", "lhs, sobol, halton: scipy.stats.qmc's, seeded; random: uniform; grid: only explicit "
-                             "lists. Not with [analysis] sensitivity, whose sample is SALib's", choices=METHODS)
+                                "lists. Not with [analysis] sensitivity, whose sample is SALib's", choices=METHODS)
     samples: int = option(1, "continuous samples (with [analysis] sensitivity: its base size N)", lo=1)
     seed: int = option(0, "the sample's seed", lo=0)
     scramble: bool = option(True, "lhs: a random point in its stratum (false: the stratum's centre); sobol, halton: "
-                               "Owen / permutation scrambling (false: the bare sequence)")
+                                  "Owen / permutation scrambling (false: the bare sequence)")
     optimization: str | None = option(None, "lhs, sobol, halton: scipy's space-filling optimization",
-                                   choices=OPTIMIZATIONS)
+                                      choices=OPTIMIZATIONS)
     ranges: dict = option({}, "dotted path = [lo, hi]")
     grid: dict = option({}, "dotted path = [values]")
     choices: dict = option({}, "choice = [values] (layout, loss_set, chassis)")
@@ -79,21 +79,21 @@ class Variations:
 class Scenarios:
     """``[scenarios]``: what every design runs."""
     cycles: list[str] = option(["udds", "hwfet"], "shipped cycle names (udds, fuds, hwfet) or CSV paths "
-                                               "time_s,speed_mps (relative to the config)")
+                                                  "time_s,speed_mps (relative to the config)")
     acceleration: bool = option(True, "the 0-30 / 0-60 run (metrics accel.*)")
     handling: bool | dict = option(False, "SIS -> A -> the FMVSS 126 sine-with-dwell series per design (metrics "
-                                       "handling.*: pass_fraction, max_pass_amplitude_deg, ...), coasting as FMVSS "
-                                       "126 has it; or a table {driver = ...} ([scenarios.handling]); adds ~20-40 %")
+                                          "handling.*: pass_fraction, max_pass_amplitude_deg, ...), coasting as FMVSS "
+                                          "126 has it; or a table {driver = ...} ([scenarios.handling]); adds ~20-40 %")
     optimal: bool = option(False, "the DP fuel bound of every design on every cycle (hydrojax.optimal: <cycle>.mpg_dp, "
-                               ".mpg_label_dp, .engine_starts_dp, .control_gap, ..., combined.mpg_label_dp; the "
-                               "report's second front); about 0.24-0.28 s per design and UDDS on 2 cores")
+                                  ".mpg_label_dp, .engine_starts_dp, .control_gap, ..., combined.mpg_label_dp; the "
+                                  "report's second front); about 0.24-0.28 s per design and UDDS on 2 cores")
 
 
 @dataclass(frozen=True)
 class Handling:
     """``[scenarios.handling]``: the handling series' driver."""
     driver: str = option("coast", "coast: the steer starts with the vehicle coasting (FMVSS 126 S7.9); hold: the "
-                               "paper's held throttle; speed_pi: a speed controller", choices=DRIVERS)
+                                  "paper's held throttle; speed_pi: a speed controller", choices=MANEUVER_DRIVERS)
 
 
 @dataclass(frozen=True)
@@ -135,13 +135,13 @@ class Run:
     """``[run]``: how the sweep runs."""
     chunk: int = option(256, "designs per compiled chunk (the last is padded); memory is bounded by it", lo=1)
     dt: float = option(0.01, "the dynamic model's step (maneuvers always, cycles and 0-60 when dynamic)", hi=0.05,
-                    unit="s", rule=(divides_second, "a step in (0, 0.05] s that divides one second"))
+                       unit="s", rule=(divides_second, "a step in (0, 0.05] s that divides one second"))
     dtype: str = option("float32", "the floating-point type of the runs", choices=("float32", "float64"))
     color_by: str | None = option(None, "the varied input that colours the report's points (none: the first varied)")
     fidelity: str = option("dynamic", "quasi_static: cycles and 0-60 on the quasi-static model at its own steps "
-                                   "(reports/fidelity.md), ~20x faster; screen: every design quasi-static, then the "
-                                   "quasi-static front and the screen_neighbours designs nearest to being on it "
-                                   "re-run dynamic (the front drawn from those)", choices=FIDELITIES)
+                                      "(reports/fidelity.md), ~20x faster; screen: every design quasi-static, then the "
+                                      "quasi-static front and the screen_neighbours designs nearest to being on it "
+                                      "re-run dynamic (the front drawn from those)", choices=FIDELITIES)
     screen_neighbours: int = option(32, "screen only: designs re-run beside the quasi-static front", lo=0)
 
 

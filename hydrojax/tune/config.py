@@ -35,14 +35,14 @@ class ManeuverTable:
     """``[maneuvers]`` (required) and ``[holdout]`` (optional, maneuvers never in a gradient step, evaluated before
     and after): sine-with-dwell runs, every combination of the lists."""
     amplitude_deg: list[float] = option(doc="handwheel amplitudes", lo=1.0, hi=300.0, unit="deg",
-                                     rule=(_non_empty, "a non-empty list"))
+                                        rule=(_non_empty, "a non-empty list"))
     direction: list[float] = option([1.0, -1.0], "+1 (left first) and/or -1 (right first)",
-                                 rule=(lambda v: _non_empty(v) and all(x in (1.0, -1.0) for x in v),
-                                       "+1 (left first) and/or -1 (right first)"))
+                                    rule=(lambda v: _non_empty(v) and all(x in (1.0, -1.0) for x in v),
+                                          "+1 (left first) and/or -1 (right first)"))
     mu_road: list[float] = option([0.9], "road friction coefficients", lo=0.05, hi=1.2,
-                               rule=(_non_empty, "a non-empty list"))
+                                  rule=(_non_empty, "a non-empty list"))
     speed_kmh: list[float] = option([80.0], "entry speeds", lo=20.0, hi=150.0, unit="km/h",
-                                 rule=(_non_empty, "a non-empty list"))
+                                    rule=(_non_empty, "a non-empty list"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,14 +56,14 @@ class RandomSearch:
 class RunTable(RunSpec):
     """``[run]``: the simulated maneuvers' settings (hydrojax.tune.loss.RunSpec) and ``identify``."""
     identify: bool = option(False, "A and K_us from each design's own slowly increasing steer run (else "
-                                "reference_deg)")
+                                   "reference_deg)")
 
 
 @dataclasses.dataclass(frozen=True)
 class Memory:
     """``[memory]``: the gradient step's memory measured at these maneuver lengths."""
     after_cos_s: list[float] = option([], "maneuver lengths after COS (each at least run.after_cos_s's minimum); []: "
-                                       "none", hi=60.0, unit="s")
+                                          "none", hi=60.0, unit="s")
 
 
 @dataclasses.dataclass(frozen=True)

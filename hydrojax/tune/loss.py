@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import fmvss126 as fm
 from ..configs import divides_second, option
-from ..scenarios import sine_with_dwell
+from ..scenarios import MANEUVER_DRIVERS, sine_with_dwell
 from ..simulate import Trajectory, trajectory
 from ..units import DEG, KMH
 
@@ -127,9 +127,9 @@ class LossSpec:
     """``[loss]``: the widths of the smooth surrogates, and ``[loss.weights]`` the weights of the terms
     (``hydrojax.tune.loss.TERMS``); hashable (a static argument)."""
     weights: tuple = option((("yaw_error", 1.0), ("side_slip", 10.0)),
-                         f"[loss.weights]: term = weight >= 0, at least one > 0 (terms: {', '.join(TERMS)})")
+                            f"[loss.weights]: term = weight >= 0, at least one > 0 (terms: {', '.join(TERMS)})")
     tau_peak: float = option(0.02, "rad/s: log-sum-exp temperature of the soft peak (over-estimate <= tau log n)",
-                          rule=_POSITIVE)
+                             rule=_POSITIVE)
     tau_ratio: float = option(0.03, "softplus width of the yaw-ratio margins", rule=_POSITIVE)
     margin_ratio: float = option(0.05, "the margins start to bite this far below the limits (0.30, 0.15)", lo=0.0)
     tau_disp: float = option(0.05, "m: softplus width of the lateral-displacement margin", rule=_POSITIVE)
@@ -137,7 +137,7 @@ class LossSpec:
     peak_floor: float = option(0.05, "rad/s: the soft peak never divides by less", rule=_POSITIVE)
     tau_beta: float = option(0.005, "rad: log-sum-exp temperature of the side-slip peak", rule=_POSITIVE)
     cap: float = option(0.0, "robust loss per run, cap tanh(loss/cap): a spun-out run (chaotic, no gain in the box "
-                          "recovers it) adds a near-constant instead of noise; 0: off", lo=0.0)
+                             "recovers it) adds a near-constant instead of noise; 0: off", lo=0.0)
 
     @property
     def weight(self) -> dict:
@@ -147,20 +147,20 @@ class LossSpec:
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """``[run]``: static settings of the simulated maneuvers (one compiled program per RunSpec and batch shape)."""
-    dt: float = option(0.01, "the step", lo=1e-4, hi=0.05, unit="s", rule=(divides_second, "a step that divides one "
-                                                                                        "second"))
+    dt: float = option(0.01, "the step", lo=1e-4, hi=0.05, unit="s",
+                       rule=(divides_second, "a step that divides one second"))
     log_every: float = option(0.05, "the log interval (a multiple of dt that divides one second)", hi=1.0, unit="s")
     after_cos_s: float = option(2.0, "the run's length after the completion of steer (at least 1.75 s + two log "
-                                  "intervals, so the COS + 1.75 s sample is logged)", hi=30.0, unit="s")
+                                     "intervals, so the COS + 1.75 s sample is logged)", hi=30.0, unit="s")
     lead_s: float = option(1.0, "straight running before the steer", lo=0.2, hi=5.0, unit="s")
     driver: str = option("coast", "coast (FMVSS 126 S7.9: the steer starts coasting), hold (the paper's) or speed_pi",
-                      choices=("coast", "hold", "speed_pi"))
+                         choices=MANEUVER_DRIVERS)
     soc0: float = option(0.6, "the accumulator's starting state of charge", lo=0.0, hi=1.0)
     reference_deg: float = option(28.5, "A, the handwheel angle of 0.3 g in the slowly increasing steer (deg), when "
-                                     "not identified", lo=1.0, hi=100.0)
+                                        "not identified", lo=1.0, hi=100.0)
     dtype: str = option("float32", "the floating-point type", choices=("float32", "float64"))
     checkpoint: bool = option(True, "rematerialise each block in reverse mode (gradient memory grows with blocks, not "
-                                 "steps)")
+                                    "steps)")
 
     def scenario(self):
         return sine_with_dwell(40.0, 1.0, soc0=self.soc0, lead_s=self.lead_s, after_cos_s=self.after_cos_s,
