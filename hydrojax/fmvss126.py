@@ -28,7 +28,7 @@ __all__ = ["FREQ_HZ", "T_DWELL_START", "T_DWELL_END", "T_COS", "T_REVERSAL", "BO
            "YAW_RATIO_175S_MAX", "T_RATIO_1S", "T_RATIO_175S", "DISPLACEMENT_DELAY_S", "DISPLACEMENT_LIGHT_M",
            "DISPLACEMENT_HEAVY_M", "GVWR_LIGHT_KG", "DISPLACEMENT_FROM_A", "handwheel_deg", "amplitudes_deg",
            "beginning_of_steer", "yaw_ratios", "lateral_displacement_at", "criteria", "displacement_needed",
-           "MANEUVER_METRICS", "ManeuverMonitor", "ManeuverTimes", "maneuver_init", "maneuver_times", "maneuver_step",
+           "MANEUVER_METRICS", "ManeuverMonitor", "ManeuverTimes", "initial_monitor", "maneuver_times", "maneuver_step",
            "maneuver_metrics"]
 
 FREQ_HZ = 0.7
@@ -196,7 +196,7 @@ class ManeuverTimes:
     displacement: jnp.ndarray = state("BOS + 1.07 s", "s")
 
 
-def maneuver_init(dtype) -> ManeuverMonitor:
+def initial_monitor(dtype) -> ManeuverMonitor:
     z = jnp.zeros((), dtype)
     return ManeuverMonitor(s_prev=z, rising=z + 1.0, peak=z, found=z, s_max=z, r_max=z, r_1s=z, r_175s=z, y_bos=z,
                            y_107=z, beta_max=z, lifted_s=z, err2=z, beta2=z, mz2=z, speed_loss=z, mz_abs_max=z,

@@ -2,7 +2,7 @@
 audit, the run's bounds and acceleration times (:data:`METRICS`, :data:`FLAGS`).
 
 The formulas are numpy functions of a run's results (:func:`run_metrics`); what they need from inside the scan is
-sampled by the run monitor (:class:`RunMonitor`, :func:`monitor_init`, :func:`monitor_step`,
+sampled by the run monitor (:class:`RunMonitor`, :func:`initial_monitor`, :func:`monitor_step`,
 :func:`trace_monitor_step`), written here beside the metrics that read it. The FMVSS 126 criteria and their monitor
 live in :mod:`hydrojax.fmvss126`.
 
@@ -31,7 +31,7 @@ from .units import MILE, MPH, US_GAL
 __all__ = ["mpg", "label_city", "label_highway", "combined", "trace_tolerance_band", "trace_errors",
            "trace_band_at_steps", "trace_monitor_step", "trace_rule_metrics", "TRACE_TOLERANCE_MPS", "TRACE_WINDOW_S",
            "TRACE_MAX_EXCURSION_S", "FULL_POWER_PEDAL", "FLAGS", "METRICS", "AUDIT_LOSSES", "decode_flags",
-           "RunMonitor", "monitor_init", "monitor_step", "run_metrics", "corrected_fuel"]
+           "RunMonitor", "initial_monitor", "monitor_step", "run_metrics", "corrected_fuel"]
 
 # The EPA speed tolerance (module docstring): +-2 mph around the trace's extremes within +-1 s, excursions beyond it
 # shorter than 2 s, shortfalls at maximum available power excused.
@@ -197,7 +197,7 @@ class RunMonitor:
     trace_excused: jnp.ndarray = state("steps below the EPA band excused at full pedal (cycles)", "steps")
 
 
-def monitor_init(targets, p_acc, oil_fraction, v0, dtype) -> RunMonitor:
+def initial_monitor(targets, p_acc, oil_fraction, v0, dtype) -> RunMonitor:
     """At the start of a run: no target crossed, the start pressure and oil fraction, the entry speed, no excursion
     beyond the EPA band (step counters int32, the rest ``dtype``)."""
     big = jnp.asarray(jnp.inf, dtype)

@@ -253,7 +253,7 @@ def _lerp_rows(table, rows, y, lo=0.0, h=None):
     return table[rows, i] * (1.0 - w) + table[rows, i + 1] * w
 
 
-def _adiabat(pp: hy.Prepared, y0, ys, n_sub: int = 64):
+def _adiabat(pp: hy.HybridPrepared, y0, ys, n_sub: int = 64):
     """``(acc dtemp, res dtemp)`` at oil fractions ``ys``: both vessels moved from ``y0`` at the wall temperature
     with no heat to the wall (the foam-damped adiabat), ``n_sub`` exact thermal steps each."""
     d = pp.design
@@ -275,7 +275,7 @@ def _adiabat(pp: hy.Prepared, y0, ys, n_sub: int = 64):
     return jax.vmap(one)(ys)
 
 
-def _pressures(pp: hy.Prepared, ys, dtemp_acc, dtemp_res):
+def _pressures(pp: hy.HybridPrepared, ys, dtemp_acc, dtemp_res):
     d = pp.design
     oil = ys * pp.acc.oil_max
     acc = gas.observe(d.accumulator, pp.acc, gas.GasState(oil_volume=oil, dtemp=dtemp_acc))
@@ -283,7 +283,7 @@ def _pressures(pp: hy.Prepared, ys, dtemp_acc, dtemp_res):
     return acc.pressure - res.pressure
 
 
-def _engine_at(pp: hy.Prepared, dp_p, power):
+def _engine_at(pp: hy.HybridPrepared, dp_p, power):
     """``(delivery m^3/s, fuel kg/s)`` of the engine and pump at brake power ``power`` on the min-BSFC line, the pump
     at port pressure difference ``dp_p`` taking the shaft's torque (accessories off the crank)."""
     d = pp.design
@@ -292,12 +292,12 @@ def _engine_at(pp: hy.Prepared, dp_p, power):
     t_max, w_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
     w, t, _, _ = eng.operating_point(e, power, t_max, w_max)
     t_brake, t_shaft = eng.shaft_torque(e, 1.0, w, t)
-    x = jnp.clip(-pm.x_for_torque(d.pump, -t_shaft / ratio, ratio * w, dp_p, pp.pump), 0.0, 1.0)
-    out = pm.evaluate(d.pump, -x, ratio * w, dp_p, pp.pump)
+    x = jnp.clip(-pm.x_for_torque(d.pump, -t_shaft / ratio, ratio * w, dp_p, prepared=pp.pump), 0.0, 1.0)
+    out = pm.evaluate(d.pump, -x, ratio * w, dp_p, prepared=pp.pump)
     return -out.q_hp, eng.fuel_rate(e, w, t_brake)
 
 
-def _engine_tables(pp: hy.Prepared, dp_node, levels: int):
+def _engine_tables(pp: hy.HybridPrepared, dp_node, levels: int):
     """``(q_pump (C, N), fuel_rate (C, N), power (C,))`` on the grid's pressures; row 0 is the engine off. The pump
     line's drop is taken at the pump's own delivery (one fixed-point pass from the node pressure)."""
     d = pp.design
@@ -314,7 +314,7 @@ def _engine_tables(pp: hy.Prepared, dp_node, levels: int):
     return jnp.concatenate([zero, q]), jnp.concatenate([zero, fuel]), jnp.concatenate([zero[:, 0], powers])
 
 
-def _wheel_side(pp: hy.Prepared, scen: Scenario, ys, dtemp_acc, dtemp_res, n_stages: int, substeps: int, dt_model,
+def _wheel_side(pp: hy.HybridPrepared, scen: Scenario, ys, dtemp_acc, dtemp_res, n_stages: int, substeps: int, dt_model,
                 dtype):
     """``(dv (K, Nw), shortfall (K, Nw), short_best (K,))``: the quasi-static step with the engine held off and no
     accessories, the accumulator pinned at each oil fraction of ``ys`` (gas on the adiabat), the vehicle on the trace

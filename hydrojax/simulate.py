@@ -125,8 +125,8 @@ def _monitors(model: Model, pp, scen: Scenario, start: Summary, dt, dtype, n_ste
     band = (mx.trace_band_at_steps(jnp.asarray(scen.trace, dtype), scen.trace_dt, dt, n_steps, n_valid=n_trace)
             if cycle else None)                                                                     # (n_steps, 2)
     times = fm.maneuver_times(scen.steer_start_s, scen.steer_amplitude, dtype) if maneuver else None
-    initial = (mx.monitor_init(targets, start.p_acc, start.oil_fraction, scen.v0, dtype),
-               fm.maneuver_init(dtype) if maneuver else None)
+    initial = (mx.initial_monitor(targets, start.p_acc, start.oil_fraction, scen.v0, dtype),
+               fm.initial_monitor(dtype) if maneuver else None)
 
     def step(mons, s_before, s_after, log, k):
         mon, man = mons

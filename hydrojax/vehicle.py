@@ -69,7 +69,7 @@ from .components import tire as ty
 from .components import wheel as wh
 from .params import pytree_dataclass, state, static
 
-__all__ = ["DEFAULT_DT", "VehicleParams", "PreparedVehicle", "VehicleState", "VehicleInputs", "VehicleOutputs",
+__all__ = ["DEFAULT_DT", "VehicleParams", "VehiclePrepared", "VehicleState", "VehicleInputs", "VehicleOutputs",
            "StraightState", "StraightInputs", "vehicle_params", "at_maneuver_mass", "resolve", "check", "prepare",
            "vehicle_step", "vehicle_step_straight", "initial_state", "initial_state_straight", "to_straight",
            "from_straight", "road_wheel_angle", "wheel_angles", "kinetic_energy", "kinetic_energy_straight", "pm_speed",
@@ -94,10 +94,10 @@ class VehicleParams:
 
 
 @pytree_dataclass
-class PreparedVehicle:
+class VehiclePrepared:
     """Parameters plus the per-design constants the step needs (built once per design by :func:`prepare`)."""
     params: VehicleParams
-    chassis: ch.ChassisDerived
+    chassis: ch.ChassisPrepared
     inertia: jnp.ndarray = state("wheel spin inertia incl. the reflected P/M rotor (scalar, or one per wheel entry "
                                  "where some wheels carry no P/M)", "kg m^2")
 
@@ -198,14 +198,14 @@ def check(p: VehicleParams) -> list[str]:
     return ch.check(p.chassis) + wh.check(p.wheel)
 
 
-def prepare(p: VehicleParams) -> PreparedVehicle:
+def prepare(p: VehicleParams) -> VehiclePrepared:
     """Per-design constants, computed once (derived defaults resolved first)."""
     p = resolve(p)
-    return PreparedVehicle(params=p, chassis=ch.derived(p.chassis), inertia=wh.wheel_inertia(p.wheel))
+    return VehiclePrepared(params=p, chassis=ch.prepare(p.chassis), inertia=wh.wheel_inertia(p.wheel))
 
 
-def _prepared(p) -> PreparedVehicle:
-    return p if isinstance(p, PreparedVehicle) else prepare(p)
+def _prepared(p) -> VehiclePrepared:
+    return p if isinstance(p, VehiclePrepared) else prepare(p)
 
 
 def wheel_angles(p, state: VehicleState, steer, dt):
@@ -215,9 +215,9 @@ def wheel_angles(p, state: VehicleState, steer, dt):
     return ch.wheel_angles(pv.chassis, steer, _load_acc(pv.params, state.ay, state.ay_prev, dt))
 
 
-def road_wheel_angle(p: VehicleParams | PreparedVehicle, handwheel):
+def road_wheel_angle(p: VehicleParams | VehiclePrepared, handwheel):
     """Mean front road-wheel angle (rad) from the handwheel angle (rad) through the steering ratio."""
-    params = p.params if isinstance(p, PreparedVehicle) else p
+    params = p.params if isinstance(p, VehiclePrepared) else p
     return handwheel / params.chassis.steering_ratio
 
 
@@ -263,7 +263,7 @@ def kinetic_energy_straight(p, s: StraightState):
 
 def pm_speed(p, omega):
     """P/M shaft speeds (rad/s) from wheel speeds: G * omega."""
-    params = p.params if isinstance(p, PreparedVehicle) else p
+    params = p.params if isinstance(p, VehiclePrepared) else p
     return params.wheel.gear_ratio * omega
 
 
@@ -308,7 +308,7 @@ def _lateral(dt, m, izz, cd, vx, r, alpha, vy_w, v_ref, fy_t, cos_d, sin_d, fy_s
     return (a22 * b1 - a12 * b2) * inv_det, (a11 * b2 - a21 * b1) * inv_det, theta, theta * dd, q
 
 
-def _longitudinal(pv: PreparedVehicle, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_dkappa, kappa, t_gear, cap, drot,
+def _longitudinal(pv: VehiclePrepared, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_dkappa, kappa, t_gear, cap, drot,
                   f_other, mult, damping=0.0):
     """Linearly implicit wheel + body-x solve with the implicit stick (module docstring, step 4).
 
@@ -375,7 +375,7 @@ def _longitudinal(pv: PreparedVehicle, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_
 
 
 def vehicle_step(params, state: VehicleState, inputs: VehicleInputs, dt):
-    """One fixed step of the 7-DOF vehicle (module docstring). ``params``: VehicleParams or PreparedVehicle."""
+    """One fixed step of the 7-DOF vehicle (module docstring). ``params``: VehicleParams or VehiclePrepared."""
     pv = _prepared(params)
     p, cd = pv.params, pv.chassis
     tp, wp = p.tire, p.wheel

@@ -18,7 +18,7 @@ def p():
 
 @pytest.fixture(scope="module")
 def d(p):
-    return ch.derived(p)
+    return ch.prepare(p)
 
 
 def test_defaults_derived_izz_and_param_table(p):
@@ -41,7 +41,7 @@ def test_check_roll_stiffness_rule(p):
     assert any("weight_front" in m for m in ch.check(p.replace(weight_front=1.2)))
     assert any("load_transfer" in m for m in ch.check(p.replace(load_transfer="bogus")))
     # an invalid design still evaluates finitely (the roll denominator is guarded)
-    dd = ch.derived(p.replace(roll_stiffness=10.0e3))
+    dd = ch.prepare(p.replace(roll_stiffness=10.0e3))
     assert np.all(np.isfinite(np.asarray(ch.normal_loads(dd, 1.0, 3.0))))
 
 
@@ -59,7 +59,7 @@ def test_static_and_longitudinal_loads(p, d):
     np.testing.assert_allclose(fz2.sum(), m * G, rtol=1e-14)
     # grade: normal loads sum to m g cos(theta), the weight component transfers like an inertial force
     th = 0.1
-    dg = ch.derived(p.replace(grade=th))
+    dg = ch.prepare(p.replace(grade=th))
     fzg = np.asarray(ch.normal_loads(dg, 0.0, 0.0))
     np.testing.assert_allclose(fzg.sum(), m * G * np.cos(th), rtol=1e-13)
     np.testing.assert_allclose(float(ch.grade_force(dg)), m * G * np.sin(th), rtol=1e-14)
@@ -86,7 +86,7 @@ def test_lateral_transfer_roll_axis_form(p, d):
     # roll gradient ~6 deg/g (SPEC §6)
     assert 5.0 < float(ch.roll_angle(d, G)) * 180.0 / np.pi < 7.5
     # the paper's eq. A4 per-axle form is an option and shifts the balance
-    da4 = ch.derived(p.replace(load_transfer="paper_a4"))
+    da4 = ch.prepare(p.replace(load_transfer="paper_a4"))
     fz_a4 = np.asarray(ch.normal_loads(da4, 0.0, ay))
     k_f = m * 0.55 * p.h_rc_front / p.track_front + m * (p.h_cg - p.h_rc_front) * 0.3 * p.roll_stiffness / (
         p.track_front * (p.roll_stiffness - m * G * (p.h_cg - p.h_rc_front)))
@@ -138,7 +138,7 @@ def test_kinematics_frames_and_yaw_moment(d):
     assert float(ch.yaw_moment(d, jnp.zeros(4), jnp.array([0.0, 0.0, 1.0, 1.0]))) == pytest.approx(-2 * lr)
     # Ackermann: parallel by default; the inner (left, in a left turn) wheel steers more when enabled
     assert ch.steer_angles(d, 0.1) == (0.1, 0.1)
-    da = ch.derived(ch.resolve(ch.ChassisParams(ackermann=1.0)))
+    da = ch.prepare(ch.resolve(ch.ChassisParams(ackermann=1.0)))
     dl, dr = ch.steer_angles(da, 0.1)
     assert float(dl) > 0.1 > float(dr)
     np.testing.assert_allclose(1 / np.tan(float(dr)) - 1 / np.tan(float(dl)), 1.70 / 3.67, rtol=0.02)
@@ -154,7 +154,7 @@ def test_aero_drag_smooth_and_odd(d):
 def test_compliance_and_roll_steer_angles_signs_and_understeer(p):
     """Without compliance or roll steer the wheel angles are the steering's; each understeer-positive coefficient
     steers the front out of a left turn (a_y > 0) or the rear into it, and adds g*(e_rear - e_front) to K_us."""
-    d0 = ch.derived(p)
+    d0 = ch.prepare(p)
     ang = np.asarray(ch.wheel_angles(d0, 0.05, 3.0))
     d_l, d_r = ch.steer_angles(d0, 0.05)
     np.testing.assert_allclose(ang, [float(d_l), float(d_r), 0.0, 0.0], atol=1e-15)
@@ -165,7 +165,7 @@ def test_compliance_and_roll_steer_angles_signs_and_understeer(p):
              "roll_steer_front": (0, float(d0.roll_gain)), "roll_steer_rear": (1, float(d0.roll_gain))}
     for name, (axle, per_ay) in cases.items():
         c = 4e-6 if name.startswith("compliance") else 0.1
-        d = ch.derived(p.replace(**{name: c}))
+        d = ch.prepare(p.replace(**{name: c}))
         a = np.asarray(ch.wheel_angles(d, 0.05, 3.0)) - ang
         if axle == 0:
             assert a[0] == a[1] and a[0] == pytest.approx(-c * per_ay * 3.0, rel=1e-12) and a[0] < 0.0
@@ -181,7 +181,7 @@ def test_lift_lateral_acceleration_is_where_the_first_inner_wheel_unloads(p, d):
     fz = np.asarray(ch.normal_loads(d, 0.0, ay))
     assert fz.min() == pytest.approx(0.0, abs=1e-6 * fz.max())
     assert np.asarray(ch.normal_loads(d, 0.0, 0.98 * ay)).min() > 0.0
-    stiff_front = ch.derived(p.replace(roll_stiffness_front=0.55))
+    stiff_front = ch.prepare(p.replace(roll_stiffness_front=0.55))
     assert float(ch.lift_lateral_acceleration(stiff_front)) > ay      # a stiffer front unloads the rear later
 
 

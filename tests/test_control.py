@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from hydrojax.control.allocation import AllocationParams, blend_braking, drive_weights
-from hydrojax.control.power_management import PowerManagementParams, pm_init, pm_step
+from hydrojax.control import power_management
+from hydrojax.control.power_management import PowerManagementParams
 
 FRONT4 = jnp.array([1.0, 1.0, 0.0, 0.0])
 ONE4 = jnp.ones(4)
@@ -39,11 +40,11 @@ def test_braking_is_hydraulic_first_and_conserves_the_demand():
 
 def test_thermostat_latch_dead_band_progression_and_kickdown():
     p = PowerManagementParams()
-    s = pm_init(0.40, p)
+    s = power_management.initial_state(0.40, p)
     pmax = 120e3
 
     def run(s, soc, pedal=0.0, demand=0.0):
-        return pm_step(p, s, jnp.float32(soc), jnp.float32(pedal), jnp.float32(demand), jnp.float32(pmax))
+        return power_management.step(p, s, jnp.float32(soc), jnp.float32(pedal), jnp.float32(demand), jnp.float32(pmax))
 
     s, on, power = run(s, 0.35)               # inside the band, coming from above: off
     assert float(on) == 0.0 and float(power) == 0.0

@@ -186,7 +186,7 @@ def _simulate_jit(p, dp, powers, t_end, dt=2e-3, tau_act=0.0, t_loss=0.0, t_step
     tpx = d * dp
     tp, wmax = E.pump_limits(p, PUMP_D, dp, PUMP_RATED)
     w0, t0, _, _ = E.operating_point(p, powers[0], tp, wmax)
-    s0 = E.init_state(p, on=1.0, omega=w0, dtype=jnp.float64)
+    s0 = E.initial_state(p, on=1.0, omega=w0, dtype=jnp.float64)
     x0 = (t0 - p.accessory_power / w0 - t_loss) / tpx
 
     def body(carry, k):
@@ -281,7 +281,7 @@ def test_on_off_latch_respects_minimum_times_and_costs_starts(p):
         s = s.replace(omega=E.speed_step(p, s.omega, t_shaft, t_shaft * s.on, dt))   # balanced load when on
         return s, started, stopped, cost, E.fuel_rate(p, s.omega, t_brake, s.on), omega_before
 
-    s = E.init_state(p, dtype=jnp.float64)
+    s = E.initial_state(p, dtype=jnp.float64)
     ons, starts, stops, omegas, fuels = [], [], [], [], []
     for k in range(n):
         s, started, stopped, (fuel_kg, e_acc, e_loss), fuel, omega_before = step(s, float(request[k]))
@@ -303,7 +303,7 @@ def test_on_off_latch_respects_minimum_times_and_costs_starts(p):
     off = (t > t_stop[0] + 0.5) & (t < t_start[1])     # spun down by drag_off in J*omega/drag ~ 0.2 s, held at rest
     assert np.all(omegas[off] == 0.0)
     # Off: no fuel, no PI action (x = 0), no torque but the drag.
-    s_off = E.init_state(p, dtype=jnp.float64).replace(omega=jnp.asarray(100.0))
+    s_off = E.initial_state(p, dtype=jnp.float64).replace(omega=jnp.asarray(100.0))
     x, _ = E.speed_control(p, s_off, 150.0, -p.drag_off, 300.0, dt)
     assert float(x) == 0.0 and float(E.shaft_torque(p, 0.0, 100.0, 200.0)[0]) == 0.0
 
@@ -328,7 +328,7 @@ def _scan_start_stop(p, s, request, torque_cmd, dt):
 
 
 def _run_start_stop(p, request, dt, torque_cmd=200.0, dtype=jnp.float64, s=None):
-    s = E.init_state(p, dtype=dtype) if s is None else s
+    s = E.initial_state(p, dtype=dtype) if s is None else s
     s, h = _scan_start_stop(cast(p, dtype), s, jnp.asarray(request, dtype), jnp.asarray(torque_cmd, dtype), dt)
     return s, {k: np.asarray(v, np.float64) for k, v in h.items()}
 
@@ -360,9 +360,9 @@ def test_crank_delay_gives_no_torque_and_no_map_fuel_then_the_command(p, dt, cra
 
 
 def test_cranking_and_firing_flags(p):
-    s = E.init_state(p, on=1.0, dtype=jnp.float64)                        # on at idle, timer saturated: firing
+    s = E.initial_state(p, on=1.0, dtype=jnp.float64)                        # on at idle, timer saturated: firing
     assert float(E.cranking(p, s)) == 0.0 and float(E.firing(p, s)) == 1.0
-    off = E.init_state(p, dtype=jnp.float64)
+    off = E.initial_state(p, dtype=jnp.float64)
     assert float(E.cranking(p, off)) == 0.0 and float(E.firing(p, off)) == 0.0
     s1, started, _ = E.on_off_step(p, off, 1.0, 0.01)
     assert float(started) == 1.0 and float(E.cranking(p, s1)) == 1.0 and float(E.firing(p, s1)) == 0.0
@@ -377,7 +377,7 @@ def test_start_within_min_off_time_of_a_stop_is_refused(p):
     t = np.arange(int(round(4.0 / dt))) * dt
     # On and firing at t = 0; off requested at 0.2 s (stops at once: timers saturated), on again 0.3 s later.
     request = (t < 0.2) | (t >= 0.5)
-    _, h = _run_start_stop(p, request, dt, s=E.init_state(p, on=1.0, dtype=jnp.float64))
+    _, h = _run_start_stop(p, request, dt, s=E.initial_state(p, on=1.0, dtype=jnp.float64))
     t_stop = t[h["stopped"] > 0]
     t_start = t[h["started"] > 0]
     np.testing.assert_allclose(t_stop, [0.2], atol=dt / 2)
@@ -434,7 +434,7 @@ def _episode(p, power, dp, dt=2e-3, n=250):
     """Operating point plus 0.5 s of the closed speed loop from idle: final speed, PI state, fuel, max x."""
     tp, wmax = E.pump_limits(p, PUMP_D, dp, PUMP_RATED)
     tpx = PUMP_D / (2 * math.pi) * dp
-    s0 = E.init_state(p, on=1.0, dtype=power.dtype)
+    s0 = E.initial_state(p, on=1.0, dtype=power.dtype)
 
     def body(s, _):
         w_des, t_des, _, _ = E.operating_point(p, power, tp, wmax)
@@ -501,7 +501,7 @@ def _simulate_traced(p, dp, powers, t_end, dt=2e-3, t_step=0.2):
     tpx = PUMP_D / (2 * math.pi) * dp
     tp, wmax = E.pump_limits(p, PUMP_D, dp, PUMP_RATED)
     w0, t0, _, _ = E.operating_point(p, powers[0], tp, wmax)
-    s0 = E.init_state(p, on=1.0, omega=w0, dtype=jnp.float64)
+    s0 = E.initial_state(p, on=1.0, omega=w0, dtype=jnp.float64)
 
     def body(s, k):
         w_des, t_des, _, _ = E.operating_point(p, jnp.where(k * dt < t_step, powers[0], powers[1]), tp, wmax)

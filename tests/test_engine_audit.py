@@ -15,7 +15,7 @@ def _firing_step():
     pp = hybrid.prepare(hj.paper_design(), STRAIGHT)
     s = hybrid.initial_state(pp, STRAIGHT, 0.2, v0=20.0, dtype=jnp.float64)      # low SOC: the engine runs
     e = pp.design.engine
-    s = s.replace(engine=eng.init_state(e, on=1.0, dtype=jnp.float64))
+    s = s.replace(engine=eng.initial_state(e, on=1.0, dtype=jnp.float64))
     u = TruckInputs(v_ref=20.0, v_ref_ahead=20.0, pedal=0.0, use_pedal=0.0, steer=0.0)
     return hybrid.step(pp, s, u, 0.01, STRAIGHT)[1]
 

@@ -10,7 +10,7 @@ import pytest
 from jax import lax
 
 from hydrojax import metrics as mx
-from hydrojax.metrics import (FULL_POWER_PEDAL, TRACE_TOLERANCE_MPS, monitor_init, trace_band_at_steps,
+from hydrojax.metrics import (FULL_POWER_PEDAL, TRACE_TOLERANCE_MPS, initial_monitor, trace_band_at_steps,
                               trace_errors, trace_monitor_step, trace_rule_metrics, trace_tolerance_band)
 from hydrojax.units import MPH
 
@@ -28,7 +28,7 @@ def _monitor(trace, speed, pedal, *, trace_dt=1.0, dt=DT):
     the band precomputed from the trace, indexed by the step counter."""
     TRACES["n"] += 1
     band = trace_band_at_steps(trace, trace_dt, dt, speed.shape[0])
-    mon0 = monitor_init(jnp.zeros((1,), trace.dtype), jnp.zeros((), trace.dtype), jnp.ones((), trace.dtype), 0.0,
+    mon0 = initial_monitor(jnp.zeros((1,), trace.dtype), jnp.zeros((), trace.dtype), jnp.ones((), trace.dtype), 0.0,
                         trace.dtype)
 
     def step(mon, x):

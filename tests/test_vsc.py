@@ -34,7 +34,7 @@ def test_reference_yaw_rate_linear_limit_friction_bound_and_clamp():
 
 
 def test_pid_dead_band_sign_saturation_and_gradients():
-    s = vsc.vsc_init(jnp.float64)
+    s = vsc.initial_state(jnp.float64)
     _, mz_in = vsc.pid_step(P, s, 0.2 * P.dead_band, 20.0, 0.01)
     _, mz_out = vsc.pid_step(P, s, 0.3, 20.0, 0.01)
     _, mz_neg = vsc.pid_step(P, s, -0.3, 20.0, 0.01)

@@ -19,7 +19,7 @@ come from rigid-body kinematics, ``v_i = V + r x p_i`` (so ``vx_i = Vx - y_i r``
 Normal loads (SPEC §3.7): static split, longitudinal transfer ``m (a_x + g sin(grade)) h_cg / L`` (the grade's weight
 component acts at the CG like an inertial force), lateral transfer by the roll-axis form (default) or the paper's eq.
 A4 (option ``load_transfer="paper_a4"``; per-axle roll arms, it shifts the handling balance). Both are linear in
-(a_x, a_y), so :func:`derived` precomputes per-axle coefficients once per design and :func:`normal_loads` costs
+(a_x, a_y), so :func:`prepare` precomputes per-axle coefficients once per design and :func:`normal_loads` costs
 ~20 flops. When an inner wheel would carry a negative load it lifts (load exactly 0) and its axle's surplus roll
 moment moves to the other axle, so the four loads always sum to m g cos(grade) (an addition to SPEC §3.7's linear
 form, which would leave a negative load on the lifted wheel). The accelerations come from the vehicle step (the
@@ -36,7 +36,7 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass, static, state
 
-__all__ = ["ChassisParams", "ChassisDerived", "PRESETS", "preset", "resolve", "check", "yaw_inertia_default", "derived",
+__all__ = ["ChassisParams", "ChassisPrepared", "PRESETS", "preset", "resolve", "check", "yaw_inertia_default", "prepare",
            "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles", "wheel_angles",
            "steer_understeer", "lift_lateral_acceleration", "wheel_velocities",
            "to_wheel_frame", "to_body_frame", "yaw_moment", "LOAD_TRANSFER_MODES"]
@@ -92,8 +92,8 @@ class ChassisParams:
 
 
 @pytree_dataclass
-class ChassisDerived:
-    """Per-design constants of the body (computed once by :func:`derived`, shape (4,) per wheel, LF RF LR RR)."""
+class ChassisPrepared:
+    """Per-design constants of the body (computed once by :func:`prepare`, shape (4,) per wheel, LF RF LR RR)."""
     x: jnp.ndarray = state("wheel x position from the CG", "m")
     y: jnp.ndarray = state("wheel y position from the CG (left > 0)", "m")
     fz0: jnp.ndarray = state("normal load per wheel of each axle (front, rear) at a_x = a_y = 0 (grade incl.)", "N")
@@ -194,7 +194,7 @@ def _safe_roll_den(p, arm_h):
     return jnp.maximum(den, 0.01 * p.roll_stiffness)
 
 
-def derived(p: ChassisParams) -> ChassisDerived:
+def prepare(p: ChassisParams) -> ChassisPrepared:
     """Per-design constants: wheel positions, load-transfer coefficients, resolved Izz (once per design)."""
     p = resolve(p)
     m, g, L = p.mass, p.g, p.wheelbase
@@ -230,13 +230,13 @@ def derived(p: ChassisParams) -> ChassisDerived:
     # roll_gain a_y; understeer-positive parameters, so the front steers right (< 0) and the rear left in a left turn
     steer_ay = jnp.stack([-(p.compliance_steer_front * m_f + p.roll_steer_front * roll_gain),
                           p.compliance_steer_rear * m_r + p.roll_steer_rear * roll_gain])
-    return ChassisDerived(x=x, y=y, fz0=fz0 * two, kx=kx * two, ky=jnp.stack([ky_f, ky_r]) * two,
+    return ChassisPrepared(x=x, y=y, fz0=fz0 * two, kx=kx * two, ky=jnp.stack([ky_f, ky_r]) * two,
                           track=jnp.stack([tf, tr]) * two, roll_gain=roll_gain,
                           l_f=l_f, l_r=l_r, izz=p.izz, ack=p.ackermann * tf / (2.0 * L), steer_ay=steer_ay * two,
                           k_aero=0.5 * p.rho_air * p.cda, f_grade=m * g * sin_g)
 
 
-def axle_loads(d: ChassisDerived, ax, ay):
+def axle_loads(d: ChassisPrepared, ax, ay):
     """(half axle load, lateral transfer) per axle, shape (2,) each (front, rear), wheel lift included.
 
     The transfer is the SPEC §3.7 linear one until an inner wheel would go below zero load; past that the axle
@@ -253,7 +253,7 @@ def axle_loads(d: ChassisDerived, ax, ay):
     return half, t
 
 
-def normal_loads(d: ChassisDerived, ax, ay):
+def normal_loads(d: ChassisPrepared, ax, ay):
     """Wheel normal loads (N, shape (4,): LF RF LR RR) from the accelerations a_x, a_y (m/s^2).
 
     Linear in (a_x, a_y) (static split, longitudinal and lateral transfer of SPEC §3.7) while all four wheels are on
@@ -264,22 +264,22 @@ def normal_loads(d: ChassisDerived, ax, ay):
     return jnp.stack([half[0] - t[0], half[0] + t[0], half[1] - t[1], half[1] + t[1]])
 
 
-def roll_angle(d: ChassisDerived, ay):
+def roll_angle(d: ChassisPrepared, ay):
     """Body roll angle phi (rad, > 0 rolling to the right/outside of a left turn) from a_y (roll-axis form)."""
     return d.roll_gain * ay
 
 
-def aero_drag(d: ChassisDerived, vx):
+def aero_drag(d: ChassisPrepared, vx):
     """Aerodynamic drag 0.5 rho CdA Vx |Vx| (N, opposing Vx; smooth and odd through 0)."""
     return d.k_aero * vx * jnp.abs(vx)
 
 
-def grade_force(d: ChassisDerived):
+def grade_force(d: ChassisPrepared):
     """Weight component along the road, m g sin(grade) (N, > 0 uphill: it opposes forward motion)."""
     return d.f_grade
 
 
-def steer_angles(d: ChassisDerived, delta):
+def steer_angles(d: ChassisPrepared, delta):
     """Front road-wheel angles (delta_L, delta_R) from the mean road-wheel angle ``delta`` (rad).
 
     Parallel steer by default; ``ackermann`` > 0 adds the second-order Ackermann split (the inner wheel, the left one in
@@ -289,7 +289,7 @@ def steer_angles(d: ChassisDerived, delta):
     return delta + split, delta - split
 
 
-def wheel_angles(d: ChassisDerived, delta, ay):
+def wheel_angles(d: ChassisPrepared, delta, ay):
     """Road-wheel angles of all four wheels (rad, LF RF LR RR, > 0 left): the steering's (:func:`steer_angles`) plus
     each axle's compliance and roll steer at the lateral acceleration ``ay``."""
     d_l, d_r = steer_angles(d, delta)
@@ -297,19 +297,19 @@ def wheel_angles(d: ChassisDerived, delta, ay):
     return jnp.stack([d_l + extra[0], d_r + extra[0], extra[1], extra[1]])
 
 
-def steer_understeer(d: ChassisDerived, g):
+def steer_understeer(d: ChassisPrepared, g):
     """The understeer gradient (rad/g) the compliance and roll steer add: ``g (e_rear - e_front)`` of ``steer_ay``
     (steady state: the driver's angle must make up the front's steer out of the turn and the rear's into it)."""
     return g * (d.steer_ay[1] - d.steer_ay[0])
 
 
-def lift_lateral_acceleration(d: ChassisDerived):
+def lift_lateral_acceleration(d: ChassisPrepared):
     """The lateral acceleration (m/s^2) at which the first inner wheel lifts, at a_x = 0 (quasi-static, linear
     transfer): min over the axles of half axle load / transfer per unit a_y."""
     return jnp.min(d.fz0 / jnp.maximum(d.ky, 1e-9))
 
 
-def wheel_velocities(d: ChassisDerived, vx, vy, r):
+def wheel_velocities(d: ChassisPrepared, vx, vy, r):
     """Wheel-centre velocities in body axes by rigid-body kinematics, v_i = V + r x p_i (shape (4,) each)."""
     return vx - d.y * r, vy + d.x * r
 
@@ -324,7 +324,7 @@ def to_body_frame(fx, fy, cos_d, sin_d):
     return cos_d * fx - sin_d * fy, sin_d * fx + cos_d * fy
 
 
-def yaw_moment(d: ChassisDerived, fx_b, fy_b):
+def yaw_moment(d: ChassisPrepared, fx_b, fy_b):
     """sum (x_i Fy_body,i - y_i Fx_body,i) (N m), written per axle so a symmetric state gives exactly 0."""
     front = d.x[0] * (fy_b[0] + fy_b[1]) + d.y[0] * (fx_b[1] - fx_b[0])
     rear = d.x[2] * (fy_b[2] + fy_b[3]) + d.y[2] * (fx_b[3] - fx_b[2])

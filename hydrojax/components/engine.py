@@ -74,7 +74,7 @@ from ..params import param, pytree_dataclass, state, static
 from ..tables import RegularTable, interp
 from ..units import RPM
 
-__all__ = ["EngineParams", "EngineState", "init_state", "wot_torque", "pump_limits", "max_power", "operating_point",
+__all__ = ["EngineParams", "EngineState", "initial_state", "wot_torque", "pump_limits", "max_power", "operating_point",
            "fuel_rate", "shaft_torque", "speed_control", "speed_step", "on_off_step", "start_cost", "cranking",
            "firing"]
 
@@ -151,7 +151,7 @@ class EngineState:
                                   "max(min_on, min_off, crank_time + 1 s)", "s")
 
 
-def init_state(p: EngineParams, on=0.0, omega=None, dtype=jnp.float32) -> EngineState:
+def initial_state(p: EngineParams, on=0.0, omega=None, dtype=jnp.float32) -> EngineState:
     """Engine at rest and off (default), or on at idle (``on=1``, firing: not cranking); timers saturated so it may
     switch at once."""
     on = jnp.asarray(on, dtype)

@@ -76,7 +76,7 @@ from ..units import MPA, US_GAL
 
 __all__ = [
     "RU", "M_N2", "BB_A0", "BB_A", "BB_B0", "BB_B", "BB_C", "CV0",
-    "GasParams", "GasConstants", "GasState", "GasOutputs", "reservoir_params",
+    "GasParams", "GasPrepared", "GasState", "GasOutputs", "reservoir_params",
     "pressure", "dp_dT_v", "cv", "u", "entropy", "specific_volume",
     "prepare", "initial_state", "state_at", "observe", "available_energy", "step", "relief", "soc_volume", "soc_pressure",
 ]
@@ -124,7 +124,7 @@ def reservoir_params(**overrides) -> GasParams:
 
 
 @pytree_dataclass
-class GasConstants:
+class GasPrepared:
     """Per-design constants, computed once by :func:`prepare`."""
     mass: jnp.ndarray = state("gas mass from the pre-charge state", "kg")
     v_precharge: jnp.ndarray = state("specific volume at the pre-charge state", "m^3/kg")
@@ -241,7 +241,7 @@ def specific_volume(p, T):
 # ----------------------------------------------------------------------------------------------------------------
 # Per-design constants, states and outputs.
 
-def prepare(params: GasParams) -> GasConstants:
+def prepare(params: GasParams) -> GasPrepared:
     """Derived constants of one design, computed once (not per step)."""
     v0 = specific_volume(params.p_precharge, params.T_precharge)
     mass = params.volume / v0
@@ -253,13 +253,13 @@ def prepare(params: GasParams) -> GasConstants:
     dp_dv_T = -_dp_drho(Tw, r) * M_N2 * r * r
     dp_dv_s = dp_dv_T - Tw * dp_dT_v(Tw, v_max) ** 2 / cv(Tw, v_max)
     compliance = -mass / dp_dv_s
-    consts = GasConstants(mass=mass, v_precharge=v0, cv_ref=cv_ref, heat_rate=cv_ref / params.tau,
+    consts = GasPrepared(mass=mass, v_precharge=v0, cv_ref=cv_ref, heat_rate=cv_ref / params.tau,
                           foam_heat=params.foam_ratio * cv_ref, oil_max=params.volume - mass * v_max,
                           relief_gain=compliance / params.relief_tau)
     return jax.tree_util.tree_map(jnp.asarray, consts)   # arrays even from Python-float defaults (weak type kept)
 
 
-def soc_volume(consts: GasConstants, oil_volume):
+def soc_volume(consts: GasPrepared, oil_volume):
     """Volume SOC: oil / oil_max (oil_max at p_max, isothermal at the wall temperature)."""
     return oil_volume / consts.oil_max
 
@@ -269,13 +269,13 @@ def soc_pressure(params: GasParams, p):
     return (p - params.p_precharge) / (params.p_max - params.p_precharge)
 
 
-def state_at(params: GasParams, consts: GasConstants, p, dtemp=0.0) -> GasState:
+def state_at(params: GasParams, consts: GasPrepared, p, dtemp=0.0) -> GasState:
     """The state with gas pressure p at temperature T_wall + dtemp (Newton solve; for initial conditions)."""
     oil = params.volume - consts.mass * specific_volume(p, params.T_wall + dtemp)
     return GasState(oil_volume=oil, dtemp=jnp.zeros_like(oil) + dtemp)
 
 
-def initial_state(params: GasParams, consts: GasConstants, soc, dtemp=0.0) -> GasState:
+def initial_state(params: GasParams, consts: GasPrepared, soc, dtemp=0.0) -> GasState:
     """The state at ``soc`` (by params.soc_definition) with the gas at T_wall + dtemp."""
     if params.soc_definition == "volume":
         oil = soc * consts.oil_max
@@ -307,7 +307,7 @@ def _outputs(params, consts, oil_volume, dtemp, heat_to_wall):
                       internal_energy=energy, heat_to_wall=heat_to_wall)
 
 
-def available_energy(params: GasParams, consts: GasConstants, st: GasState):
+def available_energy(params: GasParams, consts: GasPrepared, st: GasState):
     """Energy available from the gas (and foam) against the wall as surroundings, U - T_w*S (J, up to a constant):
     the work an ideal process could recover returning the vessel to wall temperature. Unlike U alone it rises with
     the oil stored at wall temperature (an isothermal compression sends its work to the wall as heat, so U barely
@@ -319,7 +319,7 @@ def available_energy(params: GasParams, consts: GasConstants, st: GasState):
     return gas + foam
 
 
-def observe(params: GasParams, consts: GasConstants, st: GasState) -> GasOutputs:
+def observe(params: GasParams, consts: GasPrepared, st: GasState) -> GasOutputs:
     """Pressure, temperature, SOC and energy at a state (heat_to_wall = 0); the wiring calls it before the machines."""
     return _outputs(params, consts, st.oil_volume, st.dtemp, jnp.zeros_like(st.dtemp))
 
@@ -334,7 +334,7 @@ def _phi12(x):
     return phi1, phi2
 
 
-def step(params: GasParams, consts: GasConstants, st: GasState, q_in, dt, oil_volume_new=None):
+def step(params: GasParams, consts: GasPrepared, st: GasState, q_in, dt, oil_volume_new=None):
     """Advance one step with oil inflow ``q_in`` (m^3/s, > 0 charging) held over ``dt`` (s).
 
     Returns ``(new_state, outputs)``, outputs at the new state plus the heat to the wall over the step. A wiring that
@@ -361,7 +361,7 @@ def step(params: GasParams, consts: GasConstants, st: GasState, q_in, dt, oil_vo
     return new, _outputs(params, consts, oil_volume_new, dtemp_new, heat)
 
 
-def relief(params: GasParams, consts: GasConstants, p, p_lp):
+def relief(params: GasParams, consts: GasPrepared, p, p_lp):
     """Relief valve at p_max: relieved flow (m^3/s, HP -> LP) and its power loss q*(p - p_lp) (W).
 
     C1 opening: zero below p_max, quadratic over ``relief_band``, then linear with ``relief_gain``. Evaluate it at the

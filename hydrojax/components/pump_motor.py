@@ -47,7 +47,7 @@ from ..params import param, pytree_dataclass, state, static
 from ..tables import RegularTable, interp, make_table
 from ..units import CC, MPA, RPM
 
-__all__ = ["LOSS_SETS", "LOSS_MODELS", "PumpMotorParams", "LossTable", "PumpMotorConst", "PumpMotorOut",
+__all__ = ["LOSS_SETS", "LOSS_MODELS", "PumpMotorParams", "LossTable", "PumpMotorPrepared", "PumpMotorOut",
            "LossParts", "Efficiencies", "loss_set", "pump_motor_params", "rated_speed", "rated_speed_for", "prepare",
            "losses", "evaluate", "loss_parts", "x_for_torque", "actuator_step", "efficiencies",
            "loss_table_from_arrays"]
@@ -145,7 +145,7 @@ def rated_speed(p: PumpMotorParams):
 
 
 @pytree_dataclass
-class PumpMotorConst:
+class PumpMotorPrepared:
     """Per-design constants of the loss model (computed once by :func:`prepare`)."""
     d: jnp.ndarray = state("displacement per radian D/(2 pi)", "m^3/rad")
     k_cs: jnp.ndarray = state("Cs*d/mu: laminar leakage per Pa", "m^3/(s Pa)")
@@ -157,14 +157,14 @@ class PumpMotorConst:
     table_scale: jnp.ndarray = state("D/D_table (1 for the analytic model)", "-")
 
 
-def prepare(p: PumpMotorParams) -> PumpMotorConst:
+def prepare(p: PumpMotorParams) -> PumpMotorPrepared:
     """Per-design constants (one cube root, no per-step pow)."""
     d = p.displacement * (1.0 / (2.0 * math.pi))
     d13 = jnp.cbrt(d)
     d23 = d13 * d13
     mu = p.rho * p.nu
     scale = 1.0 if p.table is None else p.displacement / p.table.displacement
-    return PumpMotorConst(d=d, k_cs=p.c_s * d / mu, k_comp=d / p.beta,
+    return PumpMotorPrepared(d=d, k_cs=p.c_s * d / mu, k_comp=d / p.beta,
                           k_st=p.c_st * d23 * jnp.sqrt(2.0 / p.rho), k_v=p.c_v * d * mu, k_f=p.c_f * d,
                           k_h=0.5 * p.c_h * p.rho * d * d23,
                           table_scale=jnp.asarray(scale, jnp.result_type(d)))
@@ -193,9 +193,9 @@ def _losses_from_parts(p, c, ax, aw, omega, dp):
     return q_loss, t_loss
 
 
-def losses(p: PumpMotorParams, x, omega, dp, c: PumpMotorConst | None = None):
+def losses(p: PumpMotorParams, x, omega, dp, *, prepared: PumpMotorPrepared | None = None):
     """(q_loss m^3/s, t_loss N m): loss flow (HP -> LP, sign of dp) and loss torque (>= 0)."""
-    c = prepare(p) if c is None else c
+    c = prepare(p) if prepared is None else prepared
     ax, aw, _ = _smooth_parts(p, x, omega)
     return _losses_from_parts(p, c, ax, aw, omega, dp)
 
@@ -211,9 +211,9 @@ class PumpMotorOut:
     p_loss: jnp.ndarray = state("power lost in the machine, p_hyd - p_shaft (>= 0)", "W")
 
 
-def evaluate(p: PumpMotorParams, x, omega, dp, c: PumpMotorConst | None = None) -> PumpMotorOut:
+def evaluate(p: PumpMotorParams, x, omega, dp, *, prepared: PumpMotorPrepared | None = None) -> PumpMotorOut:
     """Flow, torque, powers of the machine at displacement factor x, speed omega (rad/s) and dp = p_HP - p_LP (Pa)."""
-    c = prepare(p) if c is None else c
+    c = prepare(p) if prepared is None else prepared
     ax, aw, sgn_w = _smooth_parts(p, x, omega)
     q_loss, t_loss = _losses_from_parts(p, c, ax, aw, omega, dp)
     xd = x * c.d
@@ -236,10 +236,10 @@ class LossParts:
     compressibility: jnp.ndarray = state("compressibility flow |x*d*omega|*dp/beta times dp", "W")
 
 
-def loss_parts(p: PumpMotorParams, x, omega, dp, c: PumpMotorConst | None = None) -> LossParts:
+def loss_parts(p: PumpMotorParams, x, omega, dp, *, prepared: PumpMotorPrepared | None = None) -> LossParts:
     """:func:`evaluate`'s ``p_loss`` split by mechanism, term by term of the same expressions (an audit: the parts
     sum to ``p_loss`` to rounding, tested)."""
-    c = prepare(p) if c is None else c
+    c = prepare(p) if prepared is None else prepared
     ax, aw, sgn_w = _smooth_parts(p, x, omega)
     if p.loss_model == "table":
         z = jnp.zeros_like(ax * aw * dp)
@@ -251,7 +251,7 @@ def loss_parts(p: PumpMotorParams, x, omega, dp, c: PumpMotorConst | None = None
                      leakage=leak, compressibility=c.k_comp * (ax * aw) * dp * dp)
 
 
-def x_for_torque(p: PumpMotorParams, t_shaft, omega, dp, c: PumpMotorConst | None = None):
+def x_for_torque(p: PumpMotorParams, t_shaft, omega, dp, *, prepared: PumpMotorPrepared | None = None):
     """Displacement factor giving shaft torque ``t_shaft`` at (omega, dp): the explicit inverse of :func:`evaluate`,
     ``x = (t_shaft + smooth_sign(omega)*t_loss)/(d*dp)``, clipped to |x| <= 1.
 
@@ -263,7 +263,7 @@ def x_for_torque(p: PumpMotorParams, t_shaft, omega, dp, c: PumpMotorConst | Non
     ``x0 = t_shaft/(d*dp)`` (exact for tables independent of |x|, as the shipped one). dp is floored at
     ``dp_min_inverse`` in the division; the final clip is hard (zero gradient while saturated).
     """
-    c = prepare(p) if c is None else c
+    c = prepare(p) if prepared is None else prepared
     aw = jnp.sqrt(omega * omega + p.eps_omega * p.eps_omega)
     sgn_w = omega / aw
     k = c.d * jnp.maximum(dp, p.dp_min_inverse)          # ideal torque per unit x, floored
@@ -297,10 +297,10 @@ class Efficiencies:
     defined: jnp.ndarray = state("output and input power both > 0")
 
 
-def efficiencies(p: PumpMotorParams, x, omega, dp, c: PumpMotorConst | None = None) -> Efficiencies:
+def efficiencies(p: PumpMotorParams, x, omega, dp, *, prepared: PumpMotorPrepared | None = None) -> Efficiencies:
     """Derived efficiencies for reports (NaN-free; eta = eta_v*eta_m where defined). Not for the hot path."""
-    c = prepare(p) if c is None else c
-    out = evaluate(p, x, omega, dp, c)
+    c = prepare(p) if prepared is None else prepared
+    out = evaluate(p, x, omega, dp, prepared=c)
     q_i, t_i = x * c.d * omega, x * c.d * dp
     motoring = x * omega > 0.0
 

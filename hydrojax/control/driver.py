@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass
 
-__all__ = ["DriverParams", "DriverState", "driver_init", "driver_step", "driver_pedal", "road_load"]
+__all__ = ["DriverParams", "DriverState", "initial_state", "driver_step", "driver_pedal", "road_load"]
 
 
 @pytree_dataclass
@@ -27,7 +27,7 @@ class DriverState:
     pedal: jnp.ndarray      # -, the last pedal (held while the driver is told to freeze it)
 
 
-def driver_init(dtype=jnp.float32) -> DriverState:
+def initial_state(dtype=jnp.float32) -> DriverState:
     return DriverState(integral=jnp.zeros((), dtype), pedal=jnp.zeros((), dtype))
 
 

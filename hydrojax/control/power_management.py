@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass
 
-__all__ = ["PowerManagementParams", "PMState", "pm_init", "pm_step", "prescribed"]
+__all__ = ["PowerManagementParams", "ThermostatState", "initial_state", "step", "prescribed"]
 
 
 @pytree_dataclass
@@ -27,33 +27,33 @@ class PowerManagementParams:
 
 
 @pytree_dataclass
-class PMState:
+class ThermostatState:
     request_on: jnp.ndarray   # 0/1, the thermostat latch
 
 
-def pm_init(soc0, p: PowerManagementParams, dtype=jnp.float32) -> PMState:
-    return PMState(request_on=jnp.asarray(soc0 <= p.soc_high - p.dead_band, dtype))
+def initial_state(soc0, p: PowerManagementParams, dtype=jnp.float32) -> ThermostatState:
+    return ThermostatState(request_on=jnp.asarray(soc0 <= p.soc_high - p.dead_band, dtype))
 
 
-def pm_step(p: PowerManagementParams, s: PMState, soc, pedal, p_demand, p_max_feasible):
+def step(p: PowerManagementParams, s: ThermostatState, soc, pedal, power_demand, power_max):
     """Returns ``(new_state, request_on, power_cmd)``: the latch, whether the engine is wanted, its power (W)."""
     soc_low = p.soc_high - p.dead_band
     kick = pedal >= p.kickdown_pedal
     latch = jnp.where(soc <= soc_low, 1.0, jnp.where(soc >= p.soc_high, 0.0, s.request_on))
     latch = latch.astype(s.request_on.dtype)
     deficit = jnp.clip((soc_low - soc) / p.soc_span, 0.0, 1.0)
-    power = p.p_threshold + (p_max_feasible - p.p_threshold) * deficit
-    power = jnp.where(soc <= p.soc_floor, jnp.maximum(power, p_demand), power)
-    power = jnp.where(kick, p_max_feasible, power)
+    power = p.p_threshold + (power_max - p.p_threshold) * deficit
+    power = jnp.where(soc <= p.soc_floor, jnp.maximum(power, power_demand), power)
+    power = jnp.where(kick, power_max, power)
     request = jnp.maximum(latch, kick.astype(latch.dtype))
-    power = jnp.clip(power, 0.0, p_max_feasible) * request
-    return PMState(request_on=latch), request, power
+    power = jnp.clip(power, 0.0, power_max) * request
+    return ThermostatState(request_on=latch), request, power
 
 
-def prescribed(request, power, engine_power, p_max_feasible):
+def prescribed(request, power, engine_power, power_max):
     """``(request, power)`` of the power management unless ``engine_power`` (W) prescribes the engine: on at that
     power (within the feasible maximum), off at 0; NaN leaves the power management's decision."""
     given = jnp.isfinite(engine_power)
-    p = jnp.clip(jnp.where(given, engine_power, 0.0), 0.0, p_max_feasible)
+    p = jnp.clip(jnp.where(given, engine_power, 0.0), 0.0, power_max)
     return (jnp.where(given, (p > 0.0).astype(request.dtype), request).astype(request.dtype),
             jnp.where(given, p, power).astype(power.dtype))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from ..numerics import lag_step, safe_sqrt, smooth_clip, smooth_step
 from ..params import param, pytree_dataclass, state
 
-__all__ = ["VSCParams", "VSCState", "CONTROLLERS", "STRATEGIES", "vsc_init", "reference_yaw_rate", "pid_step",
+__all__ = ["VSCParams", "VSCState", "CONTROLLERS", "STRATEGIES", "initial_state", "reference_yaw_rate", "pid_step",
            "distribute", "slip_release", "brake_esc", "brake_modulator", "arms", "friction_reserve", "one_hot"]
 
 CONTROLLERS = ("none", "vsc", "brake_esc")
@@ -80,7 +80,7 @@ class VSCState:
     brake: jnp.ndarray = state("brake ESC torque per wheel (the modulator's state; 0 unless controller 2)", "N m")
 
 
-def vsc_init(dtype=jnp.float32, n: int = 4) -> VSCState:
+def initial_state(dtype=jnp.float32, n: int = 4) -> VSCState:
     z = jnp.zeros((), dtype)
     return VSCState(integral=z, error=z, rate=z, brake=jnp.zeros((n,), dtype))
 

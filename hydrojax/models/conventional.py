@@ -32,7 +32,8 @@ import jax.numpy as jnp
 from .. import vehicle as veh
 from ..components import engine as eng
 from ..components import transmission as tm
-from ..control.driver import DriverParams, DriverState, driver_init, driver_pedal, road_load
+from ..control import driver as drv
+from ..control.driver import DriverParams, DriverState, driver_pedal, road_load
 from ..design import Design
 from ..params import get_path, param, pytree_dataclass, replace_paths, state, static
 from ..tables import interp
@@ -79,9 +80,9 @@ def conventional_design(mass_kg: float = 2722.0) -> ConventionalDesign:
 
 
 @pytree_dataclass
-class ConvPrepared:
+class ConventionalPrepared:
     design: ConventionalDesign
-    vehicle: veh.PreparedVehicle
+    vehicle: veh.VehiclePrepared
     m_eff: jnp.ndarray = state("driver's feed-forward mass", "kg")
 
 
@@ -132,33 +133,33 @@ class Driveline:
     out: veh.VehicleOutputs = state("vehicle outputs")
 
 
-def prepare(design: ConventionalDesign, groups=STRAIGHT) -> ConvPrepared:
+def prepare(design: ConventionalDesign, groups=STRAIGHT) -> ConventionalPrepared:
     if not groups.straight:
         raise ValueError("the conventional baseline runs straight-line scenarios (cycles, acceleration) only")
     pv = veh.prepare(design.vehicle)
     p = pv.params
-    return ConvPrepared(design=design, vehicle=pv,
+    return ConventionalPrepared(design=design, vehicle=pv,
                         m_eff=p.chassis.mass + 4.0 * pv.inertia / (p.tire.radius * p.tire.radius))
 
 
-def initial_state(pp: ConvPrepared, groups, soc0, v0=0.0, dtype=jnp.float32) -> ConvState:
+def initial_state(pp: ConventionalPrepared, groups, soc0, v0=0.0, dtype=jnp.float32) -> ConvState:
     z = jnp.zeros((), dtype)
     return ConvState(vehicle=veh.initial_state_straight(pp.vehicle, v0, dtype),
                      engine_omega=z + pp.design.engine.omega_idle, gear=z + 1.0, t_shift=z + 10.0,
-                     locked=z, driver=driver_init(dtype))
+                     locked=z, driver=drv.initial_state(dtype))
 
 
-def stored_energy(pp: ConvPrepared, s: ConvState, groups):
+def stored_energy(pp: ConventionalPrepared, s: ConvState, groups):
     return veh.kinetic_energy_straight(pp.vehicle, s.vehicle) + 0.5 * pp.design.engine.j_eq * s.engine_omega ** 2
 
 
-def summary(pp: ConvPrepared, s: ConvState) -> Summary:
+def summary(pp: ConventionalPrepared, s: ConvState) -> Summary:
     """Nothing stored in a conventional: zeros, and an HP oil fraction of 0.5 (never out of bounds)."""
     z = jnp.zeros_like(s.engine_omega)
     return Summary(soc=z, p_acc=z, available_energy=z, oil_fraction=z + 0.5)
 
 
-def correction_efficiency(pp: ConvPrepared):
+def correction_efficiency(pp: ConventionalPrepared):
     """Nothing to correct for (no storage): any positive value."""
     return jnp.ones_like(pp.m_eff)
 
@@ -167,7 +168,7 @@ def default_soc(design):
     return 0.0
 
 
-def step(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt, groups):
+def step(pp: ConventionalPrepared, s: ConvState, u: TruckInputs, dt, groups):
     """One fixed step of the conventional truck. Returns ``(new_state, StepEnergy, StepLog)``."""
     drv, pedal = driver(pp, s, u, dt)
     throttle = jnp.maximum(pedal, 0.0)
@@ -180,7 +181,7 @@ def step(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt, groups):
     return new, energy, log
 
 
-def driver(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt):
+def driver(pp: ConventionalPrepared, s: ConvState, u: TruckInputs, dt):
     """(driver state, pedal): throttle as a fraction of the WOT axle torque in this gear, or brakes (pedal -1: 1 g)."""
     d = pp.design
     e, t = d.engine, d.transmission
@@ -195,7 +196,7 @@ def driver(pp: ConvPrepared, s: ConvState, u: TruckInputs, dt):
                         road_load(p_v.chassis, v), t_axle_max, mass * g * radius, radius, dt)
 
 
-def shift_and_lockup(pp: ConvPrepared, s: ConvState, throttle, dt) -> Gearing:
+def shift_and_lockup(pp: ConventionalPrepared, s: ConvState, throttle, dt) -> Gearing:
     """The shift schedule, then lock-up (from ``lockup_min_gear``, above the lock-up speed, light throttle, settled
     after a shift); an engagement snaps the engine to the turbine speed."""
     d = pp.design
@@ -212,7 +213,7 @@ def shift_and_lockup(pp: ConvPrepared, s: ConvState, throttle, dt) -> Gearing:
     return Gearing(gear=gear, t_shift=t_shift, ratio=ratio, w_t=w_t, lock=lock, w_e0=w_e0, lockup_loss=lockup_loss)
 
 
-def engine_torque(pp: ConvPrepared, s: ConvState, gearing: Gearing, throttle) -> EngineTorque:
+def engine_torque(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, throttle) -> EngineTorque:
     """Throttle on the WOT curve, the idle governor underneath, DFCO on closed throttle above idle; the net torque
     is less the accessories and the transmission pump."""
     d = pp.design
@@ -228,7 +229,7 @@ def engine_torque(pp: ConvPrepared, s: ConvState, gearing: Gearing, throttle) ->
     return EngineTorque(t_brake=t_brake_e, dfco=dfco, t_acc=t_acc, t_pump=t_pump, t_net=t_brake_e - t_acc - t_pump)
 
 
-def driveline(pp: ConvPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque, pedal, dt) -> Driveline:
+def driveline(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque, pedal, dt) -> Driveline:
     """Converter or lock-up, gearbox (spin drag, per-gear mesh) and axle, brakes and the vehicle step."""
     d = pp.design
     e, t = d.engine, d.transmission
@@ -259,7 +260,7 @@ def driveline(pp: ConvPrepared, s: ConvState, gearing: Gearing, torque: EngineTo
                      damping=damping, vin=vin, vehicle=vs, out=vo)
 
 
-def engine_speed_and_audit(pp: ConvPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque, line: Driveline,
+def engine_speed_and_audit(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque, line: Driveline,
                            pedal, dt) -> tuple[StepEnergy, StepLog, jnp.ndarray]:
     """The engine speed over the step (locked: the turbine's), fuel, every audit term and the log."""
     e = pp.design.engine

@@ -35,8 +35,10 @@ from ..components import tire as ty
 from ..control import allocation as alloc
 from ..control import engagement as eg
 from ..control import vsc as vsc_mod
-from ..control.driver import DriverState, driver_init, driver_pedal, road_load
-from ..control.power_management import PMState, pm_init, pm_step, prescribed
+from ..control import driver as drv
+from ..control.driver import DriverState, driver_pedal, road_load
+from ..control import power_management
+from ..control.power_management import ThermostatState, prescribed
 from ..design import Design, stack_designs
 from ..numerics import smooth_step
 from ..params import pytree_dataclass, state
@@ -44,19 +46,19 @@ from ..tables import interp
 from .base import (FULL, Groups, Model, StepEnergy, StepLog, StorageLimits, Summary, TruckInputs, step_energy,
                    step_log)
 
-__all__ = ["Prepared", "TruckState", "HybridModel", "HYBRID", "prepare", "initial_state", "step", "stored_energy",
+__all__ = ["HybridPrepared", "TruckState", "HybridModel", "HYBRID", "prepare", "initial_state", "step", "stored_energy",
            "summary", "correction_efficiency", "default_soc", "has_pm"]
 
 
 @pytree_dataclass
-class Prepared:
+class HybridPrepared:
     """A resolved design plus its per-design constants (computed once per simulation, inside the trace)."""
     design: Design
-    vehicle: veh.PreparedVehicle
-    acc: gas.GasConstants
-    res: gas.GasConstants
-    wheel_pm: pm.PumpMotorConst
-    pump: pm.PumpMotorConst
+    vehicle: veh.VehiclePrepared
+    acc: gas.GasPrepared
+    res: gas.GasPrepared
+    wheel_pm: pm.PumpMotorPrepared
+    pump: pm.PumpMotorPrepared
     oil_total: jnp.ndarray = state("oil in HP accumulator + reservoir", "m^3")
     m_eff: jnp.ndarray = state("mass plus wheel inertias over R^2 (the driver's feed-forward mass)", "kg")
 
@@ -70,7 +72,7 @@ class TruckState:
     acc: gas.GasState = state("HP accumulator: oil volume (the one oil state) and gas temperature")
     res_dtemp: jnp.ndarray = state("reservoir gas temperature minus wall", "K")
     driver: DriverState = state("driver PI")
-    pm: PMState = state("power-management thermostat latch")
+    thermostat: ThermostatState = state("power-management thermostat latch")
     q_pm: jnp.ndarray = state("previous step's wheel P/M flows per group (line drops)", "m^3/s")
     q_pump: jnp.ndarray = state("previous step's engine pump flow drawn from HP (< 0 delivering)", "m^3/s")
     vsc: vsc_mod.VSCState = state("stability controller (PID) state (unused on the straight step)")
@@ -138,8 +140,8 @@ class WheelMachines:
 
 @pytree_dataclass
 class EnginePump:
-    pm: PMState = state("power-management latch")
-    p_cmd: jnp.ndarray = state("engine power command", "W")
+    thermostat: ThermostatState = state("power-management latch")
+    power_cmd: jnp.ndarray = state("engine power command", "W")
     engine: eng.EngineState = state("engine state at the end of the step")
     started: jnp.ndarray = state("engine started this step", "-")
     start_fuel: jnp.ndarray = state("start fuel", "kg")
@@ -193,7 +195,7 @@ def has_pm(design: Design, groups: Groups, dtype):
     return front * design.layout.front_driven + (1.0 - front) * design.layout.rear_driven
 
 
-def prepare(design: Design, groups: Groups) -> Prepared:
+def prepare(design: Design, groups: Groups) -> HybridPrepared:
     """Per-design constants. Derived defaults must be resolved (:func:`hydrojax.design.resolve`)."""
     d = design
     if groups.straight and tuple(groups.multiplicity) != (2.0, 2.0):
@@ -207,11 +209,11 @@ def prepare(design: Design, groups: Groups) -> Prepared:
     p = pv.params
     mult = jnp.asarray(groups.multiplicity, jnp.result_type(pv.inertia))
     m_eff = p.chassis.mass + jnp.sum(mult * pv.inertia) / (p.tire.radius * p.tire.radius)
-    return Prepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm), pump=pm.prepare(d.pump),
+    return HybridPrepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm), pump=pm.prepare(d.pump),
                     oil_total=oil_total, m_eff=m_eff)
 
 
-def initial_state(pp: Prepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32) -> TruckState:
+def initial_state(pp: HybridPrepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32) -> TruckState:
     """At rest (or rolling straight at ``v0``), HP accumulator at ``soc0`` with the gas at wall temperature, engine
     off, every controller state zero."""
     d = pp.design
@@ -223,17 +225,18 @@ def initial_state(pp: Prepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32)
         vs = veh.initial_state(pp.vehicle, v0, dtype)
     acc = gas.initial_state(d.accumulator, pp.acc, soc0)
     acc = gas.GasState(oil_volume=jnp.asarray(acc.oil_volume, dtype), dtemp=z + acc.dtemp)
-    return TruckState(vehicle=vs, x_pm=jnp.zeros((n,), dtype), x_pump=z, engine=eng.init_state(d.engine, dtype=dtype),
-                      acc=acc, res_dtemp=z, driver=driver_init(dtype), pm=pm_init(soc0, d.power, dtype),
-                      q_pm=jnp.zeros((n,), dtype), q_pump=z, vsc=vsc_mod.vsc_init(dtype, n),
+    return TruckState(vehicle=vs, x_pm=jnp.zeros((n,), dtype), x_pump=z,
+                      engine=eng.initial_state(d.engine, dtype=dtype), acc=acc, res_dtemp=z,
+                      driver=drv.initial_state(dtype), thermostat=power_management.initial_state(soc0, d.power, dtype),
+                      q_pm=jnp.zeros((n,), dtype), q_pump=z, vsc=vsc_mod.initial_state(dtype, n),
                       clutch=jnp.asarray(has_pm(d, groups, dtype), dtype), clutch_idle=jnp.zeros((n,), dtype))
 
 
-def _lp_state(pp: Prepared, s: TruckState) -> gas.GasState:
+def _lp_state(pp: HybridPrepared, s: TruckState) -> gas.GasState:
     return gas.GasState(oil_volume=pp.oil_total - s.acc.oil_volume, dtemp=s.res_dtemp)
 
 
-def summary(pp: Prepared, s: TruckState) -> Summary:
+def summary(pp: HybridPrepared, s: TruckState) -> Summary:
     """SOC, HP pressure, energy available from both vessels against the wall, HP oil fraction of SOC 1."""
     d = pp.design
     acc = gas.observe(d.accumulator, pp.acc, s.acc)
@@ -243,7 +246,7 @@ def summary(pp: Prepared, s: TruckState) -> Summary:
                    oil_fraction=s.acc.oil_volume / pp.acc.oil_max)
 
 
-def correction_efficiency(pp: Prepared):
+def correction_efficiency(pp: HybridPrepared):
     """Engine efficiency at the threshold power on its min-BSFC line (charge-sustaining correction)."""
     d = pp.design
     fuel = interp(d.engine.line_fuel, d.power.p_threshold)
@@ -254,7 +257,7 @@ def default_soc(design):
     return design.power.soc_high
 
 
-def stored_energy(pp: Prepared, s: TruckState, groups: Groups):
+def stored_energy(pp: HybridPrepared, s: TruckState, groups: Groups):
     """Energy stored in the states (J): gas + foam internal energy of both vessels, vehicle and engine kinetic."""
     d = pp.design
     acc = gas.observe(d.accumulator, pp.acc, s.acc)
@@ -264,7 +267,7 @@ def stored_energy(pp: Prepared, s: TruckState, groups: Groups):
     return acc.internal_energy + res.internal_energy + ke + 0.5 * d.engine.j_eq * s.engine.omega ** 2
 
 
-def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
+def step(pp: HybridPrepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     """One fixed step of the whole truck. Returns ``(new_state, StepEnergy, StepLog)``."""
     wg = Wheels(front=_arr(groups.is_front, s.x_pump.dtype), mult=_arr(groups.multiplicity, s.x_pump.dtype),
                 driven=has_pm(pp.design, groups, s.x_pump.dtype))
@@ -282,14 +285,14 @@ def step(pp: Prepared, s: TruckState, u: TruckInputs, dt, groups: Groups):
     motion = vehicle(pp, s, u, wheels, cmd, groups, dt)
     energy, log = audit(pp, s, nodes, drive, cmd, wheels, engine, hp, motion, wg, dt)
     new = TruckState(vehicle=motion.vehicle, x_pm=wheels.x_pm, x_pump=engine.x_pump, engine=engine.engine,
-                     acc=hp.acc, res_dtemp=hp.res.dtemp, driver=drive.driver, pm=engine.pm, q_pm=wheels.q_w,
-                     q_pump=engine.q_p, vsc=cmd.vsc, clutch=cmd.engaged, clutch_idle=cmd.clutch_idle)
+                     acc=hp.acc, res_dtemp=hp.res.dtemp, driver=drive.driver, thermostat=engine.thermostat,
+                     q_pm=wheels.q_w, q_pump=engine.q_p, vsc=cmd.vsc, clutch=cmd.engaged, clutch_idle=cmd.clutch_idle)
     return new, energy, log
 
 
 # ------------------------------------------------------------------------------------------------ the stages
 
-def hydraulic_nodes(pp: Prepared, s: TruckState) -> Nodes:
+def hydraulic_nodes(pp: HybridPrepared, s: TruckState) -> Nodes:
     """Both vessels at the start of the step and the machines' port pressure differences (line drops at the
     previous step's flows)."""
     d = pp.design
@@ -298,7 +301,7 @@ def hydraulic_nodes(pp: Prepared, s: TruckState) -> Nodes:
                     lp_state, s.q_pm, s.q_pump)
 
 
-def nodes_at(pp: Prepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: gas.GasState, q_pm, q_pump) -> Nodes:
+def nodes_at(pp: HybridPrepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: gas.GasState, q_pm, q_pump) -> Nodes:
     """The nodes at the vessels' outputs ``acc`` and ``res``, the line drops at the flows ``q_pm`` (per group) and
     ``q_pump``."""
     d = pp.design
@@ -309,7 +312,7 @@ def nodes_at(pp: Prepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: g
                  dp_w=dp_node - drop_w, dp_p=dp_node - drop_p)
 
 
-def driver(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, wg: Wheels, dt) -> Drive:
+def driver(pp: HybridPrepared, s: TruckState, u: TruckInputs, nodes: Nodes, wg: Wheels, dt) -> Drive:
     """Trace following or a prescribed pedal; the pedal scales the drive capacity (>= 0) or 1 g of braking."""
     d, p_v = pp.design, pp.vehicle.params
     radius = p_v.tire.radius
@@ -322,7 +325,7 @@ def driver(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, wg: Wheels
     return Drive(driver=drv_state, pedal=pedal, t_total=t_total, t_pm_full=t_pm_full)
 
 
-def drive_capacity(pp: Prepared, nodes: Nodes, wg: Wheels):
+def drive_capacity(pp: HybridPrepared, nodes: Nodes, wg: Wheels):
     """``(t_pm_full, t_drive_max, t_brake_ref)``: the ideal x = 1 P/M torque per group at the port pressure, the
     truck's drive capacity at the wheels (faded as the accumulator empties, so it never runs dry) and the pedal's
     braking reference (pedal -1: 1 g), N m."""
@@ -334,17 +337,17 @@ def drive_capacity(pp: Prepared, nodes: Nodes, wg: Wheels):
     return t_pm_full, t_drive_max, p_v.chassis.mass * p_v.chassis.g * p_v.tire.radius
 
 
-def _pm_command(pp: Prepared, s: TruckState, t_wheel, dp_w, driven):
+def _pm_command(pp: HybridPrepared, s: TruckState, t_wheel, dp_w, driven):
     """(shaft torque command, displacement command) of the wheel P/Ms for wheel torques ``t_wheel``."""
     p_v = pp.vehicle.params
     gear, eta_g = p_v.wheel.gear_ratio, p_v.wheel.gear_efficiency
     omega_w = s.vehicle.omega
     motoring = t_wheel * omega_w >= 0.0
     t_cmd = jnp.where(motoring, t_wheel / (gear * eta_g), t_wheel * eta_g / gear)
-    return t_cmd, pm.x_for_torque(pp.design.wheel_pm, t_cmd, gear * omega_w, dp_w, pp.wheel_pm) * driven
+    return t_cmd, pm.x_for_torque(pp.design.wheel_pm, t_cmd, gear * omega_w, dp_w, prepared=pp.wheel_pm) * driven
 
 
-def _split(pp: Prepared, drive: Drive, wg: Wheels, engaged, regen_cap, availability):
+def _split(pp: HybridPrepared, drive: Drive, wg: Wheels, engaged, regen_cap, availability):
     """(P/M wheel torque, friction torque) per group: the drive on the fixed split among the engaged machines,
     braking hydraulic first within their regeneration capacity and its fades, friction for the rest."""
     a = pp.design.allocation
@@ -354,7 +357,7 @@ def _split(pp: Prepared, drive: Drive, wg: Wheels, engaged, regen_cap, availabil
     return jnp.maximum(drive.t_total, 0.0) * weights + regen, friction
 
 
-def allocation_and_braking(pp: Prepared, s: TruckState, nodes: Nodes, drive: Drive, wg: Wheels, vsc_hold,
+def allocation_and_braking(pp: HybridPrepared, s: TruckState, nodes: Nodes, drive: Drive, wg: Wheels, vsc_hold,
                            dt) -> Commands:
     """Which machines are engaged (:mod:`hydrojax.control.engagement`), then the drive torque on the fixed split among
     them and braking hydraulic first (within their regeneration capacity and its fades), friction for the rest."""
@@ -382,7 +385,7 @@ def allocation_and_braking(pp: Prepared, s: TruckState, nodes: Nodes, drive: Dri
                     yaw_ref=zero, mz_cmd=zero)
 
 
-def _loss_minimising(pp: Prepared, s: TruckState, t_wheel_pm, wg: Wheels, dp_w):
+def _loss_minimising(pp: HybridPrepared, s: TruckState, t_wheel_pm, wg: Wheels, dp_w):
     """The loss-minimising engagement's mask: the same total P/M wheel torque on the fixed split (both axles), on the
     front machines alone or on the rear machines alone, whichever costs least at this step (at light load fewer
     machines at higher x run more efficiently); none when no P/M torque is asked. The cost of a candidate is its
@@ -402,7 +405,8 @@ def _loss_minimising(pp: Prepared, s: TruckState, t_wheel_pm, wg: Wheels, dp_w):
     group_loss, fits = [], []
     for t in (t_wheel_pm, t_alone):
         t_cmd, x = _pm_command(pp, s, t, dp_w, driven)
-        group_loss.append(mult * pm.evaluate(pp.design.wheel_pm, x, omega_pm, dp_w, pp.wheel_pm).p_loss * driven)
+        out = pm.evaluate(pp.design.wheel_pm, x, omega_pm, dp_w, prepared=pp.wheel_pm)
+        group_loss.append(mult * out.p_loss * driven)
         fits.append((jnp.abs(t_cmd) <= 0.95 * t_full) | (driven < 0.5))
 
     def alone(mask):
@@ -428,7 +432,7 @@ def _vsc_limits(omega, motor_cap, pump_cap):
     return jnp.where(forward, motor_cap, pump_cap), -jnp.where(forward, pump_cap, motor_cap)
 
 
-def stability(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, drive: Drive, cmd: Commands, wg: Wheels,
+def stability(pp: HybridPrepared, s: TruckState, u: TruckInputs, nodes: Nodes, drive: Drive, cmd: Commands, wg: Wheels,
               dt) -> Commands:
     """Yaw-rate stability control on the full step (SPEC §4): the reference, the PID moment, then either the
     hydrostatic distribution on the wheel P/M torques (wheel torque, N m) or the brake-based ESC on the friction
@@ -465,7 +469,7 @@ def stability(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, drive: 
     return cmd.replace(t_wheel_pm=t_hyd, friction=cmd.friction + t_esc, vsc=new, yaw_ref=r_ref, mz_cmd=mz)
 
 
-def wheel_machines(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wg: Wheels, dt) -> WheelMachines:
+def wheel_machines(pp: HybridPrepared, s: TruckState, nodes: Nodes, cmd: Commands, wg: Wheels, dt) -> WheelMachines:
     """Displacement commands through the actuator lag; the machines at start-of-step speeds and port pressures."""
     d = pp.design
     _, x_cmd = _pm_command(pp, s, cmd.t_wheel_pm, nodes.dp_w, cmd.engaged)    # disengaged: stroke back to 0
@@ -473,36 +477,37 @@ def wheel_machines(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wg:
     return machines_at(pp, x_pm, pp.vehicle.params.wheel.gear_ratio * s.vehicle.omega, nodes, cmd, wg)
 
 
-def machines_at(pp: Prepared, x_pm, omega_pm, nodes: Nodes, cmd: Commands, wg: Wheels) -> WheelMachines:
+def machines_at(pp: HybridPrepared, x_pm, omega_pm, nodes: Nodes, cmd: Commands, wg: Wheels) -> WheelMachines:
     """The wheel machines at displacement ``x_pm`` and shaft speed ``omega_pm`` (per group), the port pressures of
     ``nodes``: flows, torques and losses of the engaged ones."""
     d = pp.design
-    wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, pp.wheel_pm)
-    parts = pm.loss_parts(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, pp.wheel_pm)
+    wpm = pm.evaluate(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, prepared=pp.wheel_pm)
+    parts = pm.loss_parts(d.wheel_pm, x_pm, omega_pm, nodes.dp_w, prepared=pp.wheel_pm)
     on = wg.mult * cmd.engaged
     parts = parts.replace(**{f: jnp.sum(on * getattr(parts, f)) for f in pm.LossParts.__dataclass_fields__})
     return WheelMachines(x_pm=x_pm, out=wpm, q_w=wpm.q_hp * cmd.engaged, t_pm=wpm.t_shaft * cmd.engaged,
                          loss_w=wpm.p_loss * cmd.engaged, parts=parts)
 
 
-def engine_and_pump(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, drive: Drive, dt) -> EnginePump:
+def engine_and_pump(pp: HybridPrepared, s: TruckState, u: TruckInputs, nodes: Nodes, drive: Drive, dt) -> EnginePump:
     """Power management (thermostat, kick-down), the engine's on/off latch and starts, its operating point and speed
     control through the pump displacement, the pump, and the engine speed over the step."""
     d = pp.design
     e = d.engine
     dp_p = nodes.dp_p
     t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, dp_p, d.pump.speed_rated)
-    p_max = eng.max_power(e, t_pump_max, omega_max)
-    p_demand = jnp.maximum(drive.t_total * s.vehicle.vx / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
+    power_max = eng.max_power(e, t_pump_max, omega_max)
+    power_demand = jnp.maximum(drive.t_total * s.vehicle.vx / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
     # kick-down only from a prescribed full pedal: the cycle driver floors the pedal at brisk launches where the
     # wheel torque is pressure-limited, and a start there buys nothing
-    pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
-    request, p_cmd = prescribed(request, p_cmd, u.engine_power, p_max)
+    thermostat, request, power_cmd = power_management.step(d.power, s.thermostat, nodes.acc.soc,
+                                                           drive.pedal * u.use_pedal, power_demand, power_max)
+    request, power_cmd = prescribed(request, power_cmd, u.engine_power, power_max)
     es, started, _ = eng.on_off_step(e, s.engine, request, dt)
     crank = eng.cranking(e, es)          # on, but no torque and no map fuel yet
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
     on = es.on
-    omega_des, torque_des, _, _ = eng.operating_point(e, p_cmd, t_pump_max, omega_max)
+    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max)
     omega_des = jnp.where(on > 0.5, jnp.maximum(omega_des, e.omega_idle), es.omega)
     torque_brake, torque_shaft = eng.shaft_torque(e, on, es.omega, torque_des * on, crank)
     ratio = e.pump_drive_ratio
@@ -510,19 +515,19 @@ def engine_and_pump(pp: Prepared, s: TruckState, u: TruckInputs, nodes: Nodes, d
                                     crank=crank)
     fire = on * (1.0 - crank)
     x_pump = pm.actuator_step(d.pump, s.x_pump, x_p_cmd, dt) * fire
-    pmp = pm.evaluate(d.pump, -x_pump, ratio * es.omega, dp_p, pp.pump)
+    pmp = pm.evaluate(d.pump, -x_pump, ratio * es.omega, dp_p, prepared=pp.pump)
     q_p = pmp.q_hp * fire      # isolated while off or cranking; firing at x ~ 0 its small leakage may run back
     t_load = -ratio * pmp.t_shaft * fire                         # pump load on the crank
     omega_e_new = eng.speed_step(e, es.omega, torque_shaft, t_load, dt, crank=crank)
     omega_e_mid = 0.5 * (es.omega + omega_e_new)
     fuel = eng.fuel_rate(e, omega_e_mid, torque_brake, on, crank) * dt + start_fuel
-    return EnginePump(pm=pm_state, p_cmd=p_cmd, engine=es.replace(omega=omega_e_new), started=started,
+    return EnginePump(thermostat=thermostat, power_cmd=power_cmd, engine=es.replace(omega=omega_e_new), started=started,
                       start_fuel=start_fuel, start_acc=start_acc, start_loss=start_loss, on=on,
                       torque_brake=torque_brake, torque_shaft=torque_shaft, x_pump=x_pump, out=pmp, q_p=q_p,
                       t_load=t_load, omega_mid=omega_e_mid, firing=fire, fuel=fuel)
 
 
-def hp_balance(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels: WheelMachines, engine: EnginePump,
+def hp_balance(pp: HybridPrepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels: WheelMachines, engine: EnginePump,
                wg: Wheels, dt) -> HPBalance:
     """The HP node's flows (machines, the accessory motor while the engine is off, engine starts and machine spin-ups,
     relief) and both vessels over the step."""
@@ -539,7 +544,7 @@ def hp_balance(pp: Prepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels:
                      p_relief=p_relief)
 
 
-def vehicle(pp: Prepared, s: TruckState, u: TruckInputs, wheels: WheelMachines, cmd: Commands, groups: Groups,
+def vehicle(pp: HybridPrepared, s: TruckState, u: TruckInputs, wheels: WheelMachines, cmd: Commands, groups: Groups,
             dt) -> Motion:
     """The vehicle step (straight-line reduction or full 7-DOF) under the P/M shaft and friction brake torques."""
     v = s.vehicle.vx
@@ -556,7 +561,7 @@ def vehicle(pp: Prepared, s: TruckState, u: TruckInputs, wheels: WheelMachines, 
                   ay=vo.ay)
 
 
-def audit(pp: Prepared, s: TruckState, nodes: Nodes, drive: Drive, cmd: Commands, wheels: WheelMachines,
+def audit(pp: HybridPrepared, s: TruckState, nodes: Nodes, drive: Drive, cmd: Commands, wheels: WheelMachines,
           engine: EnginePump, hp: HPBalance, motion: Motion, wg: Wheels, dt) -> tuple[StepEnergy, StepLog]:
     """The energy of every audit term over the step, and the step's log."""
     e, mult, on, vo = pp.design.engine, wg.mult, engine.on, motion.out
@@ -598,7 +603,7 @@ def audit(pp: Prepared, s: TruckState, nodes: Nodes, drive: Drive, cmd: Commands
         len(wg.mult), speed=motion.vehicle.vx, soc=acc_out.soc, soc_pressure=acc_out.soc_pressure,
         p_acc=acc_out.pressure, p_res=hp.res_out.pressure, t_gas=acc_out.temperature, engine_on=on,
         engine_speed=engine.engine.omega, engine_torque=engine.torque_brake,
-        engine_power=engine.torque_brake * engine.omega_mid, engine_power_cmd=engine.p_cmd * on,
+        engine_power=engine.torque_brake * engine.omega_mid, engine_power_cmd=engine.power_cmd * on,
         acc_power=-hp.q_out * nodes.acc.pressure, pedal=drive.pedal, pm_torque=wheels.t_pm, x_pm=wheels.x_pm,
         brake_torque=vo.t_brake, yaw_rate=motion.yaw, lateral_velocity=motion.vy, x=motion.x, y=motion.y,
         yaw_ref=cmd.yaw_ref, mz_cmd=cmd.mz_cmd, mz_wheel=motion.mz_wheel, mz_tyre=motion.out.mz_fx,

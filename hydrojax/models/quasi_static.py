@@ -30,7 +30,8 @@ from .. import vehicle as veh
 from ..components import engine as eng
 from ..components import pump_motor as pm
 from ..control.driver import road_load
-from ..control.power_management import pm_step, prescribed
+from ..control import power_management
+from ..control.power_management import prescribed
 from ..numerics import lag_step
 from ..params import pytree_dataclass, state
 from . import hybrid as hy
@@ -52,7 +53,7 @@ def default_dt(scenario) -> float:
     return DT[scenario.kind]
 
 
-def demand(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
+def demand(pp: hy.HybridPrepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt):
     """``(Drive, v_end)``: the wheel torque that reaches the trace at the step's end against the road load at the
     mid-step speed (or the prescribed pedal's share), as a pedal of the drive capacity or of 1 g of braking; and the
     end speed it predicts (the trace where the pedal is within its stops)."""
@@ -72,7 +73,7 @@ def demand(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, w
     return hy.Drive(driver=drv, pedal=pedal, t_total=t_total, t_pm_full=t_pm_full), v_end
 
 
-def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, drive: hy.Drive, v_mid,
+def engine(pp: hy.HybridPrepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, drive: hy.Drive, v_mid,
            dt) -> hy.EnginePump:
     """The engine over the step, its pump not yet placed (see :func:`pump_at`). Power management, the on/off latch,
     starts and crank delay as the dynamic model. The speed follows the operating point's through the speed
@@ -82,16 +83,17 @@ def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, d
     d = pp.design
     e = d.engine
     t_pump_max, omega_max = eng.pump_limits(e, d.pump.displacement, nodes.dp_p, d.pump.speed_rated)
-    p_max = eng.max_power(e, t_pump_max, omega_max)
-    p_demand = jnp.maximum(drive.t_total * v_mid / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
-    pm_state, request, p_cmd = pm_step(d.power, s.pm, nodes.acc.soc, drive.pedal * u.use_pedal, p_demand, p_max)
-    request, p_cmd = prescribed(request, p_cmd, u.engine_power, p_max)
+    power_max = eng.max_power(e, t_pump_max, omega_max)
+    power_demand = jnp.maximum(drive.t_total * v_mid / pp.vehicle.params.tire.radius, 0.0) + e.accessory_power
+    thermostat, request, power_cmd = power_management.step(d.power, s.thermostat, nodes.acc.soc,
+                                                           drive.pedal * u.use_pedal, power_demand, power_max)
+    request, power_cmd = prescribed(request, power_cmd, u.engine_power, power_max)
     es, started, _ = eng.on_off_step(e, s.engine, request, dt)
     crank = eng.cranking(e, es)
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
     on = es.on
     fire = on * (1.0 - crank)
-    omega_des, torque_des, _, _ = eng.operating_point(e, p_cmd, t_pump_max, omega_max)
+    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max)
     w0 = es.omega                                           # after a start's spin-up to idle
     # on the reference, but no faster than the engine's own shaft torque can spin the shaft up (with the pump at
     # zero displacement: a small engine pump at low pressure asks for high speeds the shaft reaches only slowly)
@@ -106,14 +108,14 @@ def engine(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, d
     torque_shaft = jnp.where(on > 0.5, torque_shaft, spin)  # off: the drag that stops it, exactly
     fuel = eng.fuel_rate(e, w_mid, torque_brake, on, crank) * dt + start_fuel
     zero = jnp.zeros_like(w0)
-    return hy.EnginePump(pm=pm_state, p_cmd=p_cmd, engine=es.replace(omega=w_pred, omega_ref=w_pred),
+    return hy.EnginePump(thermostat=thermostat, power_cmd=power_cmd, engine=es.replace(omega=w_pred, omega_ref=w_pred),
                          started=started, start_fuel=start_fuel, start_acc=start_acc, start_loss=start_loss, on=on,
                          torque_brake=torque_brake, torque_shaft=torque_shaft, x_pump=zero,
-                         out=pm.evaluate(d.pump, zero, zero, zero, pp.pump), q_p=zero, t_load=zero, omega_mid=w_mid,
-                         firing=fire, fuel=fuel)
+                         out=pm.evaluate(d.pump, zero, zero, zero, prepared=pp.pump), q_p=zero, t_load=zero,
+                         omega_mid=w_mid, firing=fire, fuel=fuel)
 
 
-def pump_at(pp: hy.Prepared, ep: hy.EnginePump, nodes: hy.Nodes, dt) -> hy.EnginePump:
+def pump_at(pp: hy.HybridPrepared, ep: hy.EnginePump, nodes: hy.Nodes, dt) -> hy.EnginePump:
     """The engine pump at the port pressure of ``nodes``: it takes what the shaft gives beyond the spin-up torque
     ``J dw/dt`` (displacement by :func:`hydrojax.components.pump_motor.x_for_torque`); where it cannot (displacement
     at a stop) the shaft speeds up by the balance instead, the difference the audit's ``mismatch``."""
@@ -122,9 +124,10 @@ def pump_at(pp: hy.Prepared, ep: hy.EnginePump, nodes: hy.Nodes, dt) -> hy.Engin
     ratio, fire, w_mid = e.pump_drive_ratio, ep.firing, ep.omega_mid
     w0 = 2.0 * w_mid - ep.engine.omega
     spin = e.j_eq * (ep.engine.omega - w0) / dt
-    x_pump = -pm.x_for_torque(d.pump, -(ep.torque_shaft - spin) / ratio, ratio * w_mid, nodes.dp_p, pp.pump)
+    t_pump = -(ep.torque_shaft - spin) / ratio
+    x_pump = -pm.x_for_torque(d.pump, t_pump, ratio * w_mid, nodes.dp_p, prepared=pp.pump)
     x_pump = jnp.clip(x_pump, 0.0, 1.0) * fire
-    pmp = pm.evaluate(d.pump, -x_pump, ratio * w_mid, nodes.dp_p, pp.pump)
+    pmp = pm.evaluate(d.pump, -x_pump, ratio * w_mid, nodes.dp_p, prepared=pp.pump)
     t_load = -ratio * pmp.t_shaft * fire
     w_new = jnp.where(fire > 0.5, eng.speed_step(e, w0, ep.torque_shaft, t_load, dt), ep.engine.omega)
     return ep.replace(engine=ep.engine.replace(omega=w_new, omega_ref=w_new), x_pump=x_pump, out=pmp,
@@ -141,7 +144,7 @@ class Controls:
     engine: hy.EnginePump = state("the engine over the step, its pump not yet placed")
 
 
-def controls(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt) -> Controls:
+def controls(pp: hy.HybridPrepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes, wg: hy.Wheels, dt) -> Controls:
     """The driver's demand and the speed it predicts, allocation and braking at the predicted mid-step speed, the
     wheels' steady slip, and the engine."""
     radius = pp.vehicle.params.tire.radius
@@ -156,7 +159,7 @@ def controls(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, nodes: hy.Nodes,
                     engine=engine(pp, s, u, nodes, drive, v_mid, dt))
 
 
-def hydraulics(pp: hy.Prepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, wg: hy.Wheels, v_mid, omega_w,
+def hydraulics(pp: hy.HybridPrepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, wg: hy.Wheels, v_mid, omega_w,
                dt):
     """``(wheels, engine, hp, vehicle state, vehicle outputs)``: the machines placed for the controls' torques at the
     pressures of ``nodes`` and the mid-step speeds ``v_mid``, ``omega_w``, the HP node balance, and the vehicle over
@@ -172,7 +175,7 @@ def hydraulics(pp: hy.Prepared, s: hy.TruckState, c: Controls, nodes: hy.Nodes, 
     return wheels, ep, hp, vs, steady
 
 
-def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
+def step(pp: hy.HybridPrepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
     """One quasi-static step of the straight truck: ``(new_state, StepEnergy, StepLog)``.
 
     The controllers decide at the start-of-step pressures (as the dynamic model's sample them); the hydraulics and
@@ -206,8 +209,8 @@ def step(pp: hy.Prepared, s: hy.TruckState, u: TruckInputs, dt, groups: Groups):
              - 0.5 * pp.design.engine.j_eq * (w1 * w1 - w0 * w0))           # booked minus the shaft's energy change
     energy = energy.replace(mismatch=energy.mismatch + steady.p_prediction * dt + shaft)
     new = hy.TruckState(vehicle=vs, x_pm=wheels.x_pm, x_pump=ep.x_pump, engine=ep.engine, acc=hp.acc,
-                        res_dtemp=hp.res.dtemp, driver=c.drive.driver, pm=ep.pm, q_pm=wheels.q_w, q_pump=ep.q_p,
-                        vsc=s.vsc, clutch=c.cmd.engaged, clutch_idle=c.cmd.clutch_idle)
+                        res_dtemp=hp.res.dtemp, driver=c.drive.driver, thermostat=ep.thermostat, q_pm=wheels.q_w,
+                        q_pump=ep.q_p, vsc=s.vsc, clutch=c.cmd.engaged, clutch_idle=c.cmd.clutch_idle)
     return new, energy, log
 
 
