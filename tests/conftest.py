@@ -1,10 +1,27 @@
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 
 import jax
 
 import hydrojax
+
+# The suite's time is mostly XLA compiling ~100 short programs on the CPU. XLA's loop emitters compile them in about
+# half the time of its default fusion emitters (tests/test_truck.py + tests/test_vsc.py in one process: 211 s ->
+# 110 s, the same sitting) and run the same operations, so results agree to float32 rounding; the tools and
+# `python -m hydrojax.bench` keep XLA's defaults. The flag is used only where this jaxlib knows it (an unknown XLA
+# flag aborts the process), decided once per session in a probe process and inherited by the xdist workers and the
+# commands the tests start; HYDROJAX_TEST_XLA_DEFAULTS=1 runs the suite on XLA's defaults.
+_FAST_COMPILE = "--xla_cpu_use_fusion_emitters=false"
+if "HYDROJAX_TEST_XLA_DECIDED" not in os.environ:
+    os.environ["HYDROJAX_TEST_XLA_DECIDED"] = "1"
+    if os.environ.get("HYDROJAX_TEST_XLA_DEFAULTS") != "1":
+        _probe = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], capture_output=True,
+                                env=dict(os.environ, XLA_FLAGS=_FAST_COMPILE), timeout=120)
+        if _probe.returncode == 0:
+            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 
 # Batches are sharded over the cores as the command-line tools do it (importing hydrojax no longer sets this up).
 hydrojax.use_host_devices()
@@ -29,6 +46,19 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if getattr(config, "_hydrojax_cache_owner", False):
         shutil.rmtree(os.environ.pop(_CACHE_ENV), ignore_errors=True)
+
+
+# xdist hands whole files to the workers in collection order (--dist loadfile), so a long file collected last runs
+# alone at the end while the other worker idles: the longest files go first (longest-processing-time first). Their
+# worker-seconds, measured with HYDROJAX_TEST_COMPILE_LOG (2-core machine, 2026-12-22): tune 159, sweep 145, vsc 96,
+# dask 92, truck 64, optimal 60, optimal_sweep 45, vehicle 44, quasi_static 32; every other file under 25.
+_LONGEST_FIRST = ("test_tune.py", "test_sweep.py", "test_vsc.py", "test_dask.py", "test_truck.py", "test_optimal.py",
+                  "test_optimal_sweep.py", "test_vehicle.py", "test_quasi_static.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable: a file's tests keep their order
 
 
 # Where the suite's time goes: with HYDROJAX_TEST_COMPILE_LOG=FILE each test appends one row (test, phase, wall s,

@@ -120,7 +120,8 @@ def test_same_results_as_the_local_executor(setup, local1, dask_run):
     assert json.loads((local1 / "run.json").read_text())["executor"] == "local"
     # the default local run shards each chunk over this machine's devices: another per-device batch, so XLA's
     # rounding differs; rtol 1e-6, with atol 1e-6 of the column's largest value for the residual columns (the
-    # audit mismatch, 1e-3 of its terms) whose own relative error is not meaningful
+    # audit mismatch, 1e-3 of its terms) whose own relative error is not meaningful, and at least 1e-12 for a column
+    # that is rounding noise itself (the float64 engine-audit residual, ~1e-14 %, of either sign)
     _cli(cfg, d / "local", cache)
     a, b = pd.read_csv(out / "results.csv"), pd.read_csv(d / "local" / "results.csv")
     assert list(a.columns) == list(b.columns) and list(a.design_id) == list(b.design_id)
@@ -129,7 +130,7 @@ def test_same_results_as_the_local_executor(setup, local1, dask_run):
         if a[c].dtype.kind == "f":
             x, y = a[c].to_numpy(), b[c].to_numpy()
             scale = np.nanmax(np.abs(np.where(np.isfinite(y), y, np.nan))) if np.isfinite(y).any() else 0.0
-            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6 * scale, err_msg=c)
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=max(1e-6 * scale, 1e-12), err_msg=c)
         elif c not in CLI_ONLY:
             assert a[c].equals(b[c]), c
 
