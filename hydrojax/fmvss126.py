@@ -47,6 +47,7 @@ T_RATIO_175S = 1.75                          # s after COS
 DISPLACEMENT_DELAY_S = 1.07                  # s after BOS
 DISPLACEMENT_LIGHT_M = 1.83                  # GVWR <= GVWR_LIGHT_KG
 DISPLACEMENT_HEAVY_M = 1.52                  # GVWR above
+_AMPLITUDE_FLOOR_DEG = 1e-3                 # the BOS time's arcsin ratio at a zero amplitude (no BOS then anyway)
 GVWR_LIGHT_KG = 3500.0
 DISPLACEMENT_FROM_A = 5.0                    # the displacement criterion applies from 5A up
 MZ_FILTER_HZ = 6.0                           # the yaw-moment peak is taken low-passed at the cut-off FMVSS 126 data
@@ -208,7 +209,7 @@ def maneuver_times(steer_start_s: float, steer_amp, dtype) -> ManeuverTimes:
     reaches 5 deg on the sine (per design, from its amplitude ``steer_amp``, rad; never when it stays below)."""
     t0 = steer_start_s
     a_deg = jnp.abs(steer_amp) * (180.0 / math.pi)
-    ratio = jnp.clip(BOS_DEG / jnp.maximum(a_deg, 1e-3), 0.0, 1.0)
+    ratio = jnp.clip(BOS_DEG / jnp.maximum(a_deg, _AMPLITUDE_FLOOR_DEG), 0.0, 1.0)
     bos = jnp.where(a_deg > BOS_DEG, t0 + jnp.arcsin(ratio) / (2.0 * math.pi * FREQ_HZ), jnp.inf)
     c = lambda x: jnp.asarray(x, dtype)
     return ManeuverTimes(reversal=c(t0 + T_REVERSAL), ratio_1s=c(t0 + T_COS + T_RATIO_1S),

@@ -67,6 +67,7 @@ from jax import lax
 from .components import chassis as ch
 from .components import tire as ty
 from .components import wheel as wh
+from .numerics import safe_mask, smooth_abs
 from .params import pytree_dataclass, state, static
 
 __all__ = ["DEFAULT_DT", "VehicleParams", "VehiclePrepared", "VehicleState", "VehicleInputs", "VehicleOutputs",
@@ -77,6 +78,8 @@ __all__ = ["DEFAULT_DT", "VehicleParams", "VehiclePrepared", "VehicleState", "Ve
 
 THETA = 0.5        # lateral theta-method weight in the non-stiff range (trapezoidal: second order)
 DEFAULT_DT = 0.01   # s, the project's default step (module docstring: why it is safe)
+_CAPACITY_FLOOR = 1e-9   # N m: the resistive capacity as a denominator at rest with no brake or rolling torque
+_SPEED_FLOOR = 1e-6      # m/s: the quasi-static step's reported slip at a standstill (an output, not a force)
 
 
 @pytree_dataclass
@@ -290,8 +293,7 @@ def _lateral(dt, m, izz, cd, vx, r, alpha, vy_w, v_ref, fy_t, cos_d, sin_d, fy_s
     theta = 1 - 1/z drives the stiff mode to its equilibrium in one step instead of ringing.
     Returns (dVy, dr, theta, theta*dFy/dvy_wheel, the lever of dr on each wheel's vy).
     """
-    nz = alpha != 0.0
-    c_sec = jnp.where(nz, fy_t / jnp.where(nz, alpha, 1.0), 0.0)          # dFy/dalpha estimate (<= 0)
+    c_sec = safe_mask(alpha != 0.0, lambda a: fy_t / a, alpha, 0.0)     # dFy/dalpha estimate (<= 0)
     dd = jnp.minimum(c_sec, 0.0) * v_ref / (v_ref * v_ref + vy_w * vy_w)  # dFy/dvy_wheel: alpha = atan(vy/v_ref)
     q = cos_d * cd.x + sin_d * cd.y                                      # d vy_wheel / dr
     j11 = jnp.sum(cos_d * cos_d * dd) / m
@@ -327,8 +329,7 @@ def _longitudinal(pv: VehiclePrepared, dt, omega, vx_w, v_ref, cos_d, fx_t, dfx_
     m, big_r, jw = p.chassis.mass, p.tire.radius, pv.inertia
     # slope used for the linearisation: the tangent (exact for a sliding, flat-topped tyre), raised towards the secant
     # Fx/kappa at low speed, where a sliding tyre's force must vanish as the slip crosses zero within one step
-    nz = kappa != 0.0
-    secant = jnp.where(nz, fx_t / jnp.where(nz, kappa, 1.0), dfx_dkappa)
+    secant = safe_mask(kappa != 0.0, lambda k: fx_t / k, kappa, dfx_dkappa)
     w = p.secant_speed ** 2 / (vx_w * vx_w + p.secant_speed ** 2)
     k = jnp.maximum(jnp.maximum(dfx_dkappa, 0.0), w * secant)
     a = k * big_r / v_ref                                   # dFx/domega >= 0
@@ -394,7 +395,7 @@ def vehicle_step(params, state: VehicleState, inputs: VehicleInputs, dt):
 
     # 2. lateral / yaw: linearly implicit theta-method (secant cornering stiffness + the -Vx r coupling)
     fx_b0, fy_b0 = ch.to_body_frame(tf.fx, tf.fy, cos_d, sin_d)
-    v_ref = jnp.sqrt(vx_w * vx_w + tp.v_eps * tp.v_eps)
+    v_ref = smooth_abs(vx_w, tp.v_eps)
     d_vy, d_r, theta, dfy_dvy, q = _lateral(dt, m, izz, cd, vx, r, alpha, vy_w, v_ref, tf.fy, cos_d, sin_d,
                                      jnp.sum(fy_b0), ch.yaw_moment(cd, fx_b0, fy_b0))
     fy = tf.fy + dfy_dvy * (cos_d * d_vy + q * d_r)          # theta already in dfy_dvy
@@ -473,7 +474,7 @@ def vehicle_step_straight(params, state: StraightState, inputs: StraightInputs, 
     f_aero = ch.aero_drag(cd, vx)
     f_grade = ch.grade_force(cd)
     one = jnp.ones_like(vx_w)
-    v_ref = jnp.sqrt(vx_w * vx_w + tp.v_eps * tp.v_eps)
+    v_ref = smooth_abs(vx_w, tp.v_eps)
     damp = 0.0 if inputs.damping is None else inputs.damping
     du, d_omega, fx, t_res = _longitudinal(pv, dt, omega, vx_w, v_ref, one, tf.fx, tf.dfx_dkappa, kappa, t_gear,
                                            cap_b + cap_rr, 0.0, -f_aero - f_grade, 2.0, damp)
@@ -544,14 +545,14 @@ def vehicle_step_steady(params, state: StraightState, inputs: StraightInputs, om
     dv_cap = dt * 2.0 * jnp.sum(cap_b + cap_rr) / (big_r * m_eff)
     dv_res = jnp.clip(v_free, -dv_cap, dv_cap)                   # the resistive force stops the truck, no further
     vx_n = v_free - dv_res
-    share = (cap_b + cap_rr) / jnp.maximum(jnp.sum(cap_b + cap_rr), 1e-9)
+    share = (cap_b + cap_rr) / jnp.maximum(jnp.sum(cap_b + cap_rr), _CAPACITY_FLOOR)
     t_res = 0.5 * dv_res * m_eff * big_r / dt * share            # per wheel (two per axle), along the motion
     t_brake, t_rr = wh.split_resistive(t_res, cap_b, cap_rr)
     vxm = 0.5 * (vx + vx_n)
     t_net = t_gear - t_res
     g_tpm = wp.gear_ratio * inputs.t_pm
     ax = (vx_n - vx) / dt
-    kappa = omega_mid * big_r / jnp.maximum(jnp.abs(v_mid_pred), 1e-6) - 1.0
+    kappa = omega_mid * big_r / jnp.maximum(jnp.abs(v_mid_pred), _SPEED_FLOOR) - 1.0
     z = jnp.zeros_like(vx)
     out = VehicleOutputs(
         fx=t_net / big_r, fy=jnp.zeros_like(t_net), fz=fz, kappa=kappa, alpha=jnp.zeros_like(t_net),

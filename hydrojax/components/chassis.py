@@ -40,6 +40,7 @@ __all__ = ["ChassisParams", "ChassisPrepared", "PRESETS", "preset", "resolve", "
            "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles", "wheel_angles",
            "steer_understeer", "lift_lateral_acceleration", "wheel_velocities",
            "to_wheel_frame", "to_body_frame", "yaw_moment", "LOAD_TRANSFER_MODES"]
+_TRANSFER_FLOOR = 1e-9   # kg: load transfer per unit a_y of an axle with none (no lift: a huge, finite a_y)
 
 LOAD_TRANSFER_MODES = ("roll_axis", "paper_a4")
 _YAW_INDEX = 0.88     # Izz = 0.88 m l_f l_r: dynamic index of the NHTSA-measured 1998 F-150 (SPEC §6)
@@ -306,7 +307,7 @@ def steer_understeer(d: ChassisPrepared, g):
 def lift_lateral_acceleration(d: ChassisPrepared):
     """The lateral acceleration (m/s^2) at which the first inner wheel lifts, at a_x = 0 (quasi-static, linear
     transfer): min over the axles of half axle load / transfer per unit a_y."""
-    return jnp.min(d.fz0 / jnp.maximum(d.ky, 1e-9))
+    return jnp.min(d.fz0 / jnp.maximum(d.ky, _TRANSFER_FLOOR))
 
 
 def wheel_velocities(d: ChassisPrepared, vx, vy, r):

@@ -79,6 +79,7 @@ __all__ = ["EngineParams", "EngineState", "initial_state", "wot_torque", "pump_l
            "firing"]
 
 _TINY_TORQUE = 1e-3     # N m: floor of divisions by a pump torque (t_pump_max, torque_per_x may be 0 at dp = 0)
+_OMEGA_FLOOR = 1e-3     # rad/s: the operating speed divides the power; a cap <= 0 must not make it 0
 _TINY_SLOPE = 1e-9      # N m / (rad/s): a WOT segment flatter than this has no crossing or vertex
 _CRANK_TOL = 1e-5       # s: t_switch is a float sum of dt's; cranking while t_switch <= crank_time + this
 _T_SAT_MARGIN = 1.0     # s: t_switch saturates at max(min_on_time, min_off_time, crank_time + this)
@@ -229,7 +230,7 @@ def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max):
     omega_line = interp(p.line_speed, power)
     omega_lo = jnp.maximum(power / jnp.maximum(tp, _TINY_TORQUE), p.omega_idle)   # idle: the line already is
     omega = jnp.minimum(jnp.maximum(omega_line, omega_lo), cap)                    # (kept if idle is swept)
-    omega = jnp.maximum(omega, 1e-3)           # only a degenerate cap (<= 0) gets here
+    omega = jnp.maximum(omega, _OMEGA_FLOOR)   # only a degenerate cap (<= 0) gets here
     torque = jnp.minimum(jnp.minimum(power / omega, tp), wot_torque(p, omega))
     return omega, torque, omega * torque, interp(p.fuel_map, omega, torque)
 

@@ -42,7 +42,7 @@ import math
 
 import jax.numpy as jnp
 
-from ..numerics import lag_step, safe_sqrt
+from ..numerics import lag_step, safe_mask, safe_sqrt, smooth_abs
 from ..params import param, pytree_dataclass, state, static
 from ..tables import RegularTable, interp, make_table
 from ..units import CC, MPA, RPM
@@ -172,9 +172,8 @@ def prepare(p: PumpMotorParams) -> PumpMotorPrepared:
 
 def _smooth_parts(p, x, omega):
     """smooth |x|, smooth |omega| and smooth_sign(omega) sharing one sqrt for omega."""
-    ax = jnp.sqrt(x * x + p.eps_x * p.eps_x)
-    aw = jnp.sqrt(omega * omega + p.eps_omega * p.eps_omega)
-    return ax, aw, omega / aw
+    aw = smooth_abs(omega, p.eps_omega)
+    return smooth_abs(x, p.eps_x), aw, omega / aw
 
 
 def _losses_from_parts(p, c, ax, aw, omega, dp):
@@ -264,12 +263,12 @@ def x_for_torque(p: PumpMotorParams, t_shaft, omega, dp, *, prepared: PumpMotorP
     ``dp_min_inverse`` in the division; the final clip is hard (zero gradient while saturated).
     """
     c = prepare(p) if prepared is None else prepared
-    aw = jnp.sqrt(omega * omega + p.eps_omega * p.eps_omega)
-    sgn_w = omega / aw
+    aw = smooth_abs(omega, p.eps_omega)
+    sgn_w = omega / aw                                  # smooth_sign(omega), sharing aw's sqrt
     k = c.d * jnp.maximum(dp, p.dp_min_inverse)          # ideal torque per unit x, floored
     if p.loss_model == "table":
         x0 = jnp.clip(t_shaft / k, -1.0, 1.0)
-        ax0 = jnp.sqrt(x0 * x0 + p.eps_x * p.eps_x)
+        ax0 = smooth_abs(x0, p.eps_x)
         _, t_loss = _losses_from_parts(p, c, ax0, aw, omega, dp)
         x = (t_shaft + sgn_w * t_loss) / k
     else:
@@ -305,8 +304,7 @@ def efficiencies(p: PumpMotorParams, x, omega, dp, *, prepared: PumpMotorPrepare
     motoring = x * omega > 0.0
 
     def ratio(num, den):
-        ok = den != 0.0
-        return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+        return safe_mask(den != 0.0, lambda den: num / den, den, 0.0)
 
     eta_v = jnp.where(motoring, ratio(q_i, out.q_hp), ratio(out.q_hp, q_i))
     eta_m = jnp.where(motoring, ratio(out.t_shaft, t_i), ratio(t_i, out.t_shaft))

@@ -53,10 +53,12 @@ import math
 import jax.numpy as jnp
 
 from ..io.tires import PURE_SLIP
+from ..numerics import smooth_abs
 from ..params import param, pytree_dataclass, state
 
 __all__ = ["TireParams", "TireForces", "tire_params_from_values", "with_nominal_load", "static_wheel_load",
            "pure_fx", "pure_fy", "combined_forces", "slip", "slip_power", "SHIPPED", "FILE_FIELDS"]
+_PEAK_FLOOR = 1e-9       # N: the peak force of an unloaded tyre, as a denominator (its target is 0 there)
 
 # The shipped tyre's coefficients (io.tires.TIRE_FILE) as TireParams' defaults, written here so that the model reads
 # no file (tests/test_tire.py checks them against the file).
@@ -260,7 +262,7 @@ def slip(vx_wheel, vy_wheel, omega, radius, v_eps=0.5):
     alpha > 0 when the centre slides left; see the module docstring). Zero and NaN-free (values and gradients)
     at rest.
     """
-    vref = jnp.sqrt(vx_wheel * vx_wheel + v_eps * v_eps)
+    vref = smooth_abs(vx_wheel, v_eps)
     kappa = (omega * radius - vx_wheel) / vref
     alpha = jnp.arctan(vy_wheel / vref)
     return kappa, alpha
@@ -291,7 +293,7 @@ def steady_slip(p: TireParams, fx, fz, iterations: int = 2):
     bx = (p.PKX1 + p.PKX2 * dfz) * jnp.exp(p.PKX3 * dfz) / (cx * mux)
     peak = mux * fz_c
     target = jnp.clip(fx, -0.98 * peak, 0.98 * peak)
-    ratio = target / jnp.maximum(peak, 1e-9)
+    ratio = target / jnp.maximum(peak, _PEAK_FLOOR)
     phi = jnp.tan(jnp.arcsin(ratio) / cx)
     y = phi
     for _ in range(iterations):

@@ -37,6 +37,8 @@ from ..units import MPH
 __all__ = ["TransmissionParams", "ratios", "converter", "gearbox_torque", "shift", "gear_efficiency", "pump_torque",
            "spin_torque", "efficiency_factor", "axle_torque", "AxleTorque"]
 
+_OMEGA_FLOOR = 1e-3     # rad/s: the speed ratio's denominator at a stalled engine (the ratio is clipped anyway)
+
 
 @pytree_dataclass
 class TransmissionParams:
@@ -87,7 +89,7 @@ def ratios(p: TransmissionParams, gear):
 
 def converter(p: TransmissionParams, omega_e, omega_t):
     """(impeller torque on the engine, turbine torque on the gearbox input), N m."""
-    w_e = jnp.maximum(omega_e, 1e-3)
+    w_e = jnp.maximum(omega_e, _OMEGA_FLOOR)
     sr = omega_t / w_e
     sr_c = p.coupling_sr
     below = sr < sr_c

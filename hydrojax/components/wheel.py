@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ..numerics import smooth_sign
+from ..numerics import safe_mask, smooth_sign
 from ..params import param, pytree_dataclass, static
 
 __all__ = ["WheelParams", "check", "wheel_inertia", "gear_torque", "gear_efficiency_factor", "brake_capacity",
@@ -98,7 +98,6 @@ def split_resistive(t_res, brake_cap, rr_cap):
     T_brake is exactly 0 where ``brake_cap`` is 0; both are 0 where the total capacity is 0 (double-where: no NaN).
     """
     cap = brake_cap + rr_cap
-    pos = cap > 0.0
-    frac = jnp.where(pos, brake_cap / jnp.where(pos, cap, 1.0), 0.0)
+    frac = safe_mask(cap > 0.0, lambda cap: brake_cap / cap, cap, 0.0)
     t_brake = t_res * frac
     return t_brake, t_res - t_brake

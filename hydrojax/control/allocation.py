@@ -10,6 +10,8 @@ from ..params import param, pytree_dataclass
 
 __all__ = ["AllocationParams", "drive_weights", "split_drive", "blend_braking"]
 
+_CAPACITY_FLOOR = 1e-9   # N m: the total regenerative capacity as a denominator (regen_total is 0 when it is)
+
 
 @pytree_dataclass
 class AllocationParams:
@@ -68,7 +70,7 @@ def blend_braking(p: AllocationParams, total_brake_torque, regen_capacity, is_fr
     cap = regen_capacity * availability
     cap_total = jnp.sum(cap * multiplicity)
     regen_total = jnp.minimum(demand, cap_total)
-    regen = -regen_total * cap / jnp.maximum(cap_total, 1e-9)
+    regen = -regen_total * cap / jnp.maximum(cap_total, _CAPACITY_FLOOR)
     rest = demand - regen_total
     n_front = jnp.sum(is_front * multiplicity)
     n_rear = jnp.sum((1.0 - is_front) * multiplicity)

@@ -12,6 +12,8 @@ from ..params import param, pytree_dataclass
 
 __all__ = ["DriverParams", "DriverState", "initial_state", "driver_step", "driver_pedal", "road_load"]
 
+_PREVIEW_FLOOR = 1e-3    # s: a zero preview (swept to its bound) divides the feed-forward difference
+
 
 @pytree_dataclass
 class DriverParams:
@@ -33,7 +35,7 @@ def initial_state(dtype=jnp.float32) -> DriverState:
 
 def driver_step(p: DriverParams, s: DriverState, v, v_ref_now, v_ref_ahead, dt):
     """One driver update: ``(new_state, a_dem)`` with ``a_dem`` the demanded acceleration in m/s^2."""
-    tp = jnp.maximum(p.preview_s, 1e-3)
+    tp = jnp.maximum(p.preview_s, _PREVIEW_FLOOR)
     a_ff = (v_ref_ahead - v_ref_now) / tp
     err = v_ref_now - v
     a_dem = a_ff + p.kp * err + p.ki * s.integral

@@ -24,6 +24,7 @@ from ..params import param, pytree_dataclass, state
 
 __all__ = ["VSCParams", "VSCState", "CONTROLLERS", "STRATEGIES", "initial_state", "reference_yaw_rate", "pid_step",
            "distribute", "slip_release", "brake_esc", "brake_modulator", "arms", "friction_reserve", "one_hot"]
+_DEAD_BAND_FLOOR = 1e-6  # rad/s: the dead band's tanh width; at 0 the law is e - 1e-6 tanh(e/1e-6), no band
 
 CONTROLLERS = ("none", "vsc", "brake_esc")
 STRATEGIES = ("reduce_one_side", "add_opposite", "equal_opposite", "load_weighted")
@@ -99,7 +100,7 @@ def pid_step(p: VSCParams, s: VSCState, error, vx, dt):
 
     Dead band: ``e - db tanh(e/db)`` (zero slope at 0, slope 1 and offset db far out). Integrator: bounded by a
     smooth rate law at ``integral_limit``, reset inside the dead band. Derivative: first-order filtered difference (exact filter discretisation). Output: ``mz_max tanh(u/mz_max)``, faded in above ``v_min``."""
-    db = jnp.maximum(p.dead_band, 1e-6)
+    db = jnp.maximum(p.dead_band, _DEAD_BAND_FLOOR)
     e = error - db * jnp.tanh(error / db)
     # bounded integrator as an ODE, dI/dt = e (1 - w (I/lim)^2), w -> 1 only while e drives |I| further up: the
     # bound is a rate law, so it does not depend on dt (a per-step tanh would leak more the more steps it takes)

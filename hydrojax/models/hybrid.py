@@ -49,6 +49,8 @@ from .base import (FULL, Groups, Model, StepEnergy, StepLog, StorageLimits, Summ
 __all__ = ["HybridPrepared", "TruckState", "HybridModel", "HYBRID", "prepare", "initial_state", "step", "stored_energy",
            "summary", "correction_efficiency", "default_soc", "has_pm"]
 
+_FUEL_POWER_FLOOR = 1e-9  # W: the line's fuel power at a zero threshold power, as a denominator
+
 
 @pytree_dataclass
 class HybridPrepared:
@@ -250,7 +252,7 @@ def correction_efficiency(pp: HybridPrepared):
     """Engine efficiency at the threshold power on its min-BSFC line (charge-sustaining correction)."""
     d = pp.design
     fuel = interp(d.engine.line_fuel, d.power.p_threshold)
-    return d.power.p_threshold / jnp.maximum(fuel * d.engine.lhv, 1e-9)
+    return d.power.p_threshold / jnp.maximum(fuel * d.engine.lhv, _FUEL_POWER_FLOOR)
 
 
 def default_soc(design):
