@@ -55,3 +55,26 @@ def test_criteria():
     assert fm.criteria(0.2, 0.1, 1.6, 150, 27, 3629) == (True, True)         # 1.52 m above 3500 kg GVWR
     assert fm.criteria(0.2, 0.1, 1.6, 150, 27, 3000) == (True, False)        # 1.83 m at or below
     assert fm.criteria(0.2, 0.1, 0.5, 100, 27, 3000) == (True, True)         # below 5A: no displacement criterion
+
+
+def test_the_report_authority_is_the_models_machine_and_friction_circle():
+    """reports.fmvss126.authority reads the model's own functions: with the P/M loss coefficients zeroed its one-side
+    figure is the ideal G D dp / (2 pi eta_g) through both wheels of a side at arm T/2 (to the smooth signs' 1e-6);
+    with the shipped losses a pumping machine absorbs more (its loss torque adds, a few per cent at 80 km/h); the
+    brake figure is the friction circle at the wheel's load, and more once it gives up its cornering force."""
+    import hydrojax as hj
+    from hydrojax.reports.fmvss126 import authority
+    d = hj.paper_design()
+    lossless = d.replace(**{f"wheel_pm.{k}": 0.0 for k in ("c_s", "c_st", "c_v", "c_f", "c_h")})
+    a0, a = authority(lossless), authority(d)
+    dp = (a0["p_hp_mpa"] - a0["p_lp_mpa"]) * 1e6
+    w, c = d.vehicle.wheel, d.vehicle.chassis
+    ideal = (w.gear_ratio * d.wheel_pm.displacement / (2 * math.pi) * dp / w.gear_efficiency / d.vehicle.tire.radius
+             * 0.5 * (c.track_front + c.track_rear) / 1e3)                    # 2 wheels x F x T/2, kN m
+    assert a0["one_side_knm"] == pytest.approx(ideal, rel=1e-5)
+    assert 1.0 < a["one_side_knm"] / ideal < 1.10 and a["both_sides_knm"] == pytest.approx(2 * a["one_side_knm"])
+    assert a["one_side_40mpa_knm"] > a["one_side_knm"]
+    assert 0.0 < a["esc_outer_front_knm"] < a["esc_outer_front_no_cornering_knm"]
+    mu, fz = d.vehicle.tire.mu_road, a["fz_outer_front_n"]
+    arm = 0.5 * (c.track_front + c.track_rear) / 2.0                           # T/2
+    assert a["esc_outer_front_no_cornering_knm"] == pytest.approx(mu * fz * arm / 1e3, rel=3e-4)   # safe_sqrt's 1 N

@@ -21,8 +21,10 @@ from .. import handling
 from ..components import chassis as ch
 from ..components import gas_accumulator as gas
 from ..components.chassis import PRESETS
+from ..components import pump_motor as pm
+from ..components import wheel as wh
 from ..components.pump_motor import PumpMotorParams
-from ..control.vsc import CONTROLLERS, STRATEGIES, VSCParams
+from ..control.vsc import CONTROLLERS, STRATEGIES, VSCParams, friction_reserve
 from ..design import paper_design, resolve
 from ..fileio import pyplot, save_figure, write_atomic
 from ..handling import max_pass_amplitude
@@ -97,32 +99,35 @@ def run_table(dt, presets=None):
 
 def authority(design):
     """Yaw-moment authority (kN m) of the hydrostatic strategies against braking one outer front wheel, from the
-    model's own numbers for ``design`` at its maneuver mass: P/M torque at x = 1 at the HP-LP pressure difference,
-    through the gear, at the tyre radius, for one-side reduction from the held cruise torque, at the run's start
-    pressure and at 40 MPa; and the ESC's outer-front brake force at the friction limit of that wheel's
-    quasi-static load at 0.6 g."""
-    d = at_test_load(design, sine_with_dwell())
+    model's own functions for ``design`` at its maneuver mass: a wheel P/M pumping at x = 1 at the entry speed and
+    the HP-LP pressure difference (:func:`hydrojax.components.pump_motor.evaluate`, losses included), through the
+    gear (:func:`hydrojax.components.wheel.gear_torque`), at the tyre radius, for one-side reduction from the held
+    cruise torque, at the run's start pressure and at 40 MPa; and the ESC's outer-front brake force at the friction
+    limit (:func:`hydrojax.control.vsc.friction_reserve` with the whole circle) of that wheel's quasi-static load
+    (:func:`hydrojax.components.chassis.normal_loads`) at 0.6 g, its lateral force the load's share of m a_y."""
+    scen = sine_with_dwell()
+    d = at_test_load(design, scen)
     pp = prepare(d, FULL)
     hp = gas.initial_state(d.accumulator, pp.acc, 0.6)
     p_hp = float(gas.observe(d.accumulator, pp.acc, hp).pressure)
     lp = gas.GasState(oil_volume=pp.oil_total - hp.oil_volume, dtemp=0.0 * hp.dtemp)
     p_lp = float(gas.observe(d.reservoir, pp.res, lp).pressure)
-    cd = pp.vehicle.chassis
-    gear, eta = float(d.vehicle.wheel.gear_ratio), float(d.vehicle.wheel.gear_efficiency)
-    radius = float(d.vehicle.tire.radius)
+    wheel, radius = d.vehicle.wheel, float(d.vehicle.tire.radius)
+    omega_w = float(scen.v0) / radius
     track = 0.5 * (float(d.vehicle.chassis.track_front) + float(d.vehicle.chassis.track_rear))
-    disp = float(d.wheel_pm.displacement) / (2 * np.pi)
 
     def one_side(p_hp_):
-        t_pump = gear * disp * (p_hp_ - p_lp) / eta           # wheel torque a pumping P/M absorbs at x = 1
-        return 2.0 * (t_pump / radius) * track / 2.0 / 1e3   # two wheels of one side, arm T/2
+        out = pm.evaluate(d.wheel_pm, -1.0, float(wheel.gear_ratio) * omega_w, p_hp_ - p_lp, prepared=pp.wheel_pm)
+        t_wheel = -float(wh.gear_torque(wheel, out.t_shaft, omega_w))   # the wheel torque a pumping P/M absorbs
+        return 2.0 * (t_wheel / radius) * track / 2.0 / 1e3              # two wheels of one side, arm T/2
 
-    fz = np.asarray(ch.normal_loads(cd, 0.0, -0.6 * 9.80665))   # right turn at 0.6 g: the left (outer) is loaded
+    a_y = 0.6 * 9.80665
+    fz = np.asarray(ch.normal_loads(pp.vehicle.chassis, 0.0, -a_y))   # right turn at 0.6 g: the left (outer) is loaded
     mu = float(d.vehicle.tire.mu_road)
-    fy = 0.6 * 9.80665 * float(d.vehicle.chassis.mass) * fz / fz.sum()
-    fx_brake = np.sqrt(np.maximum((mu * fz) ** 2 - fy ** 2, 0.0))
-    esc = fx_brake[0] * track / 2.0 / 1e3
-    esc_lock = mu * fz[0] * track / 2.0 / 1e3
+    fy = a_y * float(d.vehicle.chassis.mass) * fz / fz.sum()
+    whole_circle = VSCParams(friction_margin=1.0)
+    esc = float(friction_reserve(whole_circle, fz[0], fy[0], mu)) * track / 2.0 / 1e3
+    esc_lock = float(friction_reserve(whole_circle, fz[0], 0.0, mu)) * track / 2.0 / 1e3
     return dict(p_hp_mpa=p_hp / 1e6, p_lp_mpa=p_lp / 1e6, one_side_knm=one_side(p_hp), one_side_40mpa_knm=one_side(40e6),
                 both_sides_knm=2 * one_side(p_hp), esc_outer_front_knm=esc, esc_outer_front_no_cornering_knm=esc_lock,
                 fz_outer_front_n=float(fz[0]))
@@ -396,8 +401,8 @@ def render_md(f: pd.DataFrame, info, presets, auth, closing, tuned=None) -> str:
             L.append(f"| {chassis} | {c} | {s} | {g['mz_tyre_peak_knm'].median():.1f} | "
                      f"{g['mz_wheel_max_knm'].median():.1f} | {g['mz_cmd_max_knm'].median():.1f} |")
     L += ["", "Authority from the model's numbers (SOC 0.6, 55 cc/rev, gear 4.00, R = 0.39 m, T = 1.70 m): one-side "
-          "reduction, both P/Ms of a side pumping at x = 1; the same at 40 MPa; one side pumping and the other "
-          "motoring; braking the outer front wheel within its friction circle at 0.6 g (and if it gave up all its "
+          "reduction, both P/Ms of a side pumping at x = 1 at the 80 km/h entry speed (the machine model's torque, its "
+          "losses included, through the gear); the same at 40 MPa; one side pumping and the other motoring; braking the outer front wheel within its friction circle at 0.6 g (and if it gave up all its "
           "cornering force). The paper's estimates: ~3 kN m at 17.6 MPa, 7 kN m at 40 MPa, 5-6 kN m for one braked "
           "outer front wheel (SPEC §7).", "",
           "| chassis | HP (MPa) | one side (kN m) | one side at 40 MPa | both sides | brake, outer front | "
