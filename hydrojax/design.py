@@ -146,8 +146,8 @@ class Design:
 
 
 def paper_design(layout: str = "4WD", loss_set: str = "pourmovahed_uw", chassis: str = "paper") -> Design:
-    # designs are immutable: build each variant once per precision (tables built with x64 off carry float32 grids,
-    # whose static values would keep such a design out of a float64 batch)
+    # designs are immutable: build each variant once per precision (the derived defaults resolve computes with x64
+    # off are float32 values, which a float64 run should not inherit; the tables are host float64 either way)
     return _paper_design(layout, loss_set, chassis, jnp.dtype(jnp.result_type(float)).name)
 
 

@@ -39,7 +39,9 @@ def grid_axis(origin, step, n):
 def make_table(axes, values) -> RegularTable:
     """Build a table from coordinate vectors (each evenly spaced, increasing) and values of matching shape."""
     axes = [np.asarray(a, dtype=np.float64) for a in axes]
-    values = np.asarray(values)
+    # the values stay host float64 arrays (a run casts them to its dtype): a table, and every grid derived from its
+    # values (the engine's min-BSFC line), is then the same whatever JAX's x64 mode when it was built
+    values = np.asarray(values, dtype=np.float64)
     if values.shape != tuple(len(a) for a in axes):
         raise ValueError(f"table values shape {values.shape} does not match axes {[len(a) for a in axes]}")
     origin, step = [], []
@@ -51,7 +53,7 @@ def make_table(axes, values) -> RegularTable:
             raise ValueError(f"table axis {k} is not evenly spaced and increasing")
         origin.append(float(a[0]))
         step.append(float(d[0]))
-    return RegularTable(values=jnp.asarray(values), origin=tuple(origin), step=tuple(step))
+    return RegularTable(values=values, origin=tuple(origin), step=tuple(step))
 
 
 def interp(table: RegularTable, *coords):
@@ -59,7 +61,7 @@ def interp(table: RegularTable, *coords):
     ndim = len(table.origin)
     if len(coords) != ndim:
         raise ValueError(f"table has {ndim} axes, got {len(coords)} coordinates")
-    values = table.values
+    values = jnp.asarray(table.values)          # host tables (numpy) index with traced indices too
     coords = jnp.broadcast_arrays(*[jnp.asarray(c) for c in coords])
     dtype = jnp.result_type(values.dtype, *[c.dtype for c in coords])
     idx, frac = [], []

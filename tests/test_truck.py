@@ -44,6 +44,20 @@ def test_dotted_paths_and_derived_defaults_follow_their_parents(paper):
         paper.get("accumulator.volum")
 
 
+def test_a_design_is_the_same_whatever_the_x64_mode_it_was_built_in():
+    """Tables keep their host float64 values, so the grids derived from them (the min-BSFC line's power step) do
+    not depend on JAX's x64 mode: a design built where float64 is enabled (this suite) and one built where it is
+    not (the command-line tools) have one tree structure, hence one compiled program. Before, the line's step
+    differed at float32 rounding (994.21965 against 994.21968 W) and the tuner traced its gradient twice."""
+    import jax
+    with jax.enable_x64(False):
+        d32 = hj.paper_design("FWD")
+    d64 = hj.paper_design("FWD")
+    assert jax.tree_util.tree_structure(d32) == jax.tree_util.tree_structure(d64)
+    assert d32.engine.line_speed.step == d64.engine.line_speed.step
+    np.testing.assert_array_equal(np.asarray(d32.engine.line_torque.values), np.asarray(d64.engine.line_torque.values))
+
+
 def test_layouts_and_loss_sets():
     fwd, fwd110 = hj.paper_design("FWD"), hj.paper_design("FWD-110", "manufacturer")
     assert float(fwd.layout.rear_driven) == 0.0 and float(fwd.wheel_pm.displacement) == pytest.approx(55 * CC)
@@ -209,3 +223,30 @@ def test_paper_designs_built_in_either_precision_stack_together():
     with jax.enable_x64(False):
         hj.paper_design("FWD")
     assert len(hj.check_rules(hj.stack_designs([hj.paper_design("FWD"), hj.paper_design("FWD-110")]))) == 2
+
+
+@pytest.mark.slow
+def test_the_suites_xla_codegen_gives_the_default_codegens_results(paper):
+    """tests/conftest.py compiles with XLA's loop emitters (half the compile time); users run XLA's defaults. The
+    same 60 s of UDDS in a process on the defaults agrees with this process to float32 rounding: rtol 1e-4 (the
+    largest difference measured, 4e-4, is on the audit residual, compared here against the scale of its terms; the
+    residuals, in %, to 1e-3 points)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "fusion_emitters" not in f)
+    code = ("import json, hydrojax as hj\n"
+            "m, _ = hj.simulate(hj.drive_cycle('udds', duration_s=60), [hj.paper_design()])\n"
+            "print(json.dumps({k: float(v[0]) for k, v in m.items()}))")
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, XLA_FLAGS=flags), capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    default = json.loads(r.stdout.strip().splitlines()[-1])
+    here, _ = hj.simulate(hj.drive_cycle("udds", duration_s=60), [paper])
+    scale = max(abs(default[k]) for k in default if k.startswith("audit_") and k.endswith("_kj"))
+    assert set(default) == set(here)
+    for k, v in default.items():
+        # audit terms to 1e-4 of the largest term; the residuals (%, float32 rounding noise of ~1e-5 %) absolutely
+        atol = 1e-3 if "residual" in k else 1e-4 * scale if k.startswith("audit_") else 1e-6
+        assert float(here[k][0]) == pytest.approx(v, rel=1e-4, abs=atol, nan_ok=True), k
