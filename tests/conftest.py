@@ -50,8 +50,8 @@ def pytest_unconfigure(config):
 
 # xdist hands whole files to the workers in collection order (--dist loadfile), so a long file collected last runs
 # alone at the end while the other worker idles: the longest files go first (longest-processing-time first). Their
-# worker-seconds, measured with HYDROJAX_TEST_COMPILE_LOG (2-core machine, 2026-12-22): tune 159, sweep 145, vsc 96,
-# dask 92, truck 64, optimal 60, optimal_sweep 45, vehicle 44, quasi_static 32; every other file under 25.
+# worker-seconds, measured with HYDROJAX_TEST_COMPILE_LOG (2-core machine, 2026-12-22, the whole suite): tune 212,
+# sweep 153, vsc 104, dask 95, truck 64, optimal 64, optimal_sweep 52, vehicle 38, quasi_static 25; others under 25.
 _LONGEST_FIRST = ("test_tune.py", "test_sweep.py", "test_vsc.py", "test_dask.py", "test_truck.py", "test_optimal.py",
                   "test_optimal_sweep.py", "test_vehicle.py", "test_quasi_static.py")
 

@@ -260,8 +260,8 @@ def driveline(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, torque: 
                      damping=damping, vin=vin, vehicle=vs, out=vo)
 
 
-def engine_speed_and_audit(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque, line: Driveline,
-                           pedal, dt) -> tuple[StepEnergy, StepLog, jnp.ndarray]:
+def engine_speed_and_audit(pp: ConventionalPrepared, s: ConvState, gearing: Gearing, torque: EngineTorque,
+                           line: Driveline, pedal, dt) -> tuple[StepEnergy, StepLog, jnp.ndarray]:
     """The engine speed over the step (locked: the turbine's), fuel, every audit term and the log."""
     e = pp.design.engine
     vs, vo, ratio, w_e0 = line.vehicle, line.out, gearing.ratio, gearing.w_e0

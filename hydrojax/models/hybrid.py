@@ -211,8 +211,8 @@ def prepare(design: Design, groups: Groups) -> HybridPrepared:
     p = pv.params
     mult = jnp.asarray(groups.multiplicity, jnp.result_type(pv.inertia))
     m_eff = p.chassis.mass + jnp.sum(mult * pv.inertia) / (p.tire.radius * p.tire.radius)
-    return HybridPrepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm), pump=pm.prepare(d.pump),
-                    oil_total=oil_total, m_eff=m_eff)
+    return HybridPrepared(design=d, vehicle=pv, acc=acc, res=res, wheel_pm=pm.prepare(d.wheel_pm),
+                          pump=pm.prepare(d.pump), oil_total=oil_total, m_eff=m_eff)
 
 
 def initial_state(pp: HybridPrepared, groups: Groups, soc0, v0=0.0, dtype=jnp.float32) -> TruckState:
@@ -303,7 +303,8 @@ def hydraulic_nodes(pp: HybridPrepared, s: TruckState) -> Nodes:
                     lp_state, s.q_pm, s.q_pump)
 
 
-def nodes_at(pp: HybridPrepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: gas.GasState, q_pm, q_pump) -> Nodes:
+def nodes_at(pp: HybridPrepared, acc: gas.GasOutputs, res: gas.GasOutputs, lp_state: gas.GasState, q_pm,
+             q_pump) -> Nodes:
     """The nodes at the vessels' outputs ``acc`` and ``res``, the line drops at the flows ``q_pm`` (per group) and
     ``q_pump``."""
     d = pp.design
