@@ -210,3 +210,16 @@ def test_bound_refuses_a_maneuver_and_a_stage_shorter_than_the_crank():
         op.bound(drive_cycle("udds", duration_s=20.0), [paper_design()], op.Settings(dt=0.1, substeps=1))
     with pytest.raises(ValueError, match="soc_points"):
         op.Settings(soc_points=2)
+
+
+def test_the_report_rechecks_exactly_the_full_distance_valid_designs_below_their_heuristic():
+    """reports.optimal re-bounds on finer grids the designs whose bound lies under the heuristic: those that drove
+    at least GAP_MIN_DISTANCE of the trace and are valid; a design that fell behind answers another task."""
+    import pandas as pd
+    from hydrojax.reports.optimal import _below
+    full = op.trace_distance(drive_cycle("hwfet"))
+    df = pd.DataFrame({"hwfet.distance_m": [full, full, 0.9 * full, full, full],
+                       "hwfet.mpg_dp": [10.0, 9.9, 9.0, 9.0, np.nan],
+                       "hwfet.mpg_raw": [9.0, 10.0, 10.0, 10.0, 10.0],
+                       "valid": [True, True, True, False, True]})
+    assert list(_below(df, "hwfet")) == [1]

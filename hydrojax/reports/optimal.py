@@ -113,6 +113,33 @@ def sweep_study(config, n):
     return cfg, var, designs, heur, out, timing
 
 
+# the designs whose bound lies under their heuristic, bounded again on finer grids: grid error, or a bug?
+RECHECK = (("soc_points 201", dict(soc_points=201)), ("substeps 8", dict(substeps=8)),
+           ("soc_points 201, substeps 8", dict(soc_points=201, substeps=8)))
+
+
+def _below(df, c):
+    """Rows whose heuristic drove (nearly) the whole trace and whose bound lies under it on cycle ``c``."""
+    full = df[f"{c}.distance_m"].to_numpy(float) >= op.GAP_MIN_DISTANCE * op.trace_distance(drive_cycle(c))
+    ratio = df[f"{c}.mpg_dp"].to_numpy(float) / df[f"{c}.mpg_raw"].to_numpy(float) - 1.0
+    return np.flatnonzero(full & (df["valid"].to_numpy(bool)) & (ratio < 0.0))
+
+
+def recheck_rows(df, designs):
+    """Each design of :func:`_below`, bounded again at every :data:`RECHECK` setting: ``mpg_dp / mpg_raw - 1``."""
+    rows = []
+    for c in CYCLES:
+        idx = _below(df, c)
+        if not len(idx):
+            continue
+        ratios = {"defaults": df[f"{c}.mpg_dp"].to_numpy(float)[idx] / df[f"{c}.mpg_raw"].to_numpy(float)[idx] - 1}
+        for label, kw in RECHECK:
+            dp = op.bound(drive_cycle(c), [designs[i] for i in idx], op.Settings(**kw), replay=False)
+            ratios[label] = np.asarray(dp["mpg_dp"], float) / df[f"{c}.mpg_raw"].to_numpy(float)[idx] - 1.0
+        rows += [dict(cycle=c, row=int(i), **{k: float(v[j]) for k, v in ratios.items()}) for j, i in enumerate(idx)]
+    return rows
+
+
 _DP_COLUMNS = ("mpg_dp", "mpg_label_dp", "fuel_kg_dp", "engine_starts_dp", "dp_feasible", "dp_lag_s",
                "dp_hardware_limited_s")
 _HEURISTIC_COLUMNS = ("distance_m", "trace_s_excused", "mpg_raw", "fuel_kg_corrected", "engine_starts", "flags")
@@ -183,7 +210,7 @@ def _f(x, nd=4):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}g}"
 
 
-def report(paper, conv_rows, df, varied, timing, n_designs, wall):
+def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
     s = op.Settings()
     trace_km = {c: op.trace_distance(drive_cycle(c), s) / 1000.0 for c in CYCLES}
     lines = ["# The DP fuel bound: the best each design can do", "",
@@ -306,6 +333,18 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall):
                          f"{-100 * np.min(ratio[below]):.2f} %, inside the bound's own grid and step error (its "
                          f"soc_points and substeps rows above move it by up to half a per cent).")
     lines += [""] + notes if notes else []
+    if recheck:
+        labels = ["defaults"] + [label for label, _ in RECHECK]
+        lines += ["", "Those designs bounded again on finer grids (`mpg_dp / mpg_raw - 1`, the heuristic unchanged; "
+                  "row = the row of `optimal_designs.csv`, counted from 0):", "",
+                  "| cycle | row | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+        lines += [f"| {r['cycle']} | {r['row']} | " + " | ".join(f"{100 * r[k]:+.2f} %" for k in labels) + " |"
+                  for r in recheck]
+        finest = min(r[labels[-1]] for r in recheck)
+        lines += ["", "At the finest setting every one of them lies " + (
+            "above its heuristic: the shortfall lies within the bound's own discretisation error (compare the "
+            "columns), not a sign of a control the DP misses." if finest >= 0
+            else f"still below its heuristic by up to {-100 * finest:.2f} %: more than grid error; not explained.")]
     short = {c: 100 * (1 - df[f"{c}.distance_m"].to_numpy(float)[valid] / (trace_km[c] * 1000.0)) for c in CYCLES}
     behind_fwd = {}
     for c in CYCLES:
@@ -391,18 +430,21 @@ def _main(argv) -> int:
     else:
         print(f"the control gap of {args.designs} sweep designs (the bound on each cycle, UDDS timed) ...",
               flush=True)
-        cfg, var, _designs, heur, dp, timing = sweep_study(args.config, args.designs)
+        cfg, var, designs, heur, dp, timing = sweep_study(args.config, args.designs)
         df = _gap_table(var, heur, dp)
         write_atomic(data_csv, df.to_csv(index=False))                 # the costly part kept before rendering
         print("the paper design ...", flush=True)
         paper = paper_rows()
         print("convergence ...", flush=True)
         conv = convergence_rows()
-        data = dict(paper=paper, convergence=conv, timing=timing, varied=cfg.varied,
+        print("the designs below their heuristic, on finer grids ...", flush=True)
+        recheck = recheck_rows(df, designs)
+        data = dict(paper=paper, convergence=conv, recheck=recheck, timing=timing, varied=cfg.varied,
                     wall_s=time.perf_counter() - t0)
         write_atomic(data_json, json.dumps(data, indent=2) + "\n")
     _plot_gap(df, data["varied"], os.path.join(args.out, "optimal_gap.png"))
-    md = report(data["paper"], data["convergence"], df, data["varied"], data["timing"], len(df), data["wall_s"])
+    md = report(data["paper"], data["convergence"], df, data["varied"], data["timing"], len(df), data["wall_s"],
+                data.get("recheck"))
     write_atomic(os.path.join(args.out, "optimal.md"), md)
     print(f"written {args.out}/optimal.md ({time.perf_counter() - t0:.0f} s)", flush=True)
     return 0
