@@ -36,8 +36,8 @@ import jax.numpy as jnp
 
 from ..params import param, pytree_dataclass, static, state
 
-__all__ = ["ChassisParams", "ChassisPrepared", "PRESETS", "preset", "resolve", "check", "yaw_inertia_default", "prepare",
-           "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles", "wheel_angles",
+__all__ = ["ChassisParams", "ChassisPrepared", "PRESETS", "preset", "resolve", "check", "yaw_inertia_default",
+           "prepare", "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles", "wheel_angles",
            "steer_understeer", "lift_lateral_acceleration", "wheel_velocities",
            "to_wheel_frame", "to_body_frame", "yaw_moment", "LOAD_TRANSFER_MODES"]
 _TRANSFER_FLOOR = 1e-9   # kg: load transfer per unit a_y of an axle with none (no lift: a huge, finite a_y)
@@ -232,9 +232,9 @@ def prepare(p: ChassisParams) -> ChassisPrepared:
     steer_ay = jnp.stack([-(p.compliance_steer_front * m_f + p.roll_steer_front * roll_gain),
                           p.compliance_steer_rear * m_r + p.roll_steer_rear * roll_gain])
     return ChassisPrepared(x=x, y=y, fz0=fz0 * two, kx=kx * two, ky=jnp.stack([ky_f, ky_r]) * two,
-                          track=jnp.stack([tf, tr]) * two, roll_gain=roll_gain,
-                          l_f=l_f, l_r=l_r, izz=p.izz, ack=p.ackermann * tf / (2.0 * L), steer_ay=steer_ay * two,
-                          k_aero=0.5 * p.rho_air * p.cda, f_grade=m * g * sin_g)
+                           track=jnp.stack([tf, tr]) * two, roll_gain=roll_gain,
+                           l_f=l_f, l_r=l_r, izz=p.izz, ack=p.ackermann * tf / (2.0 * L), steer_ay=steer_ay * two,
+                           k_aero=0.5 * p.rho_air * p.cda, f_grade=m * g * sin_g)
 
 
 def axle_loads(d: ChassisPrepared, ax, ay):

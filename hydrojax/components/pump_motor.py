@@ -165,9 +165,9 @@ def prepare(p: PumpMotorParams) -> PumpMotorPrepared:
     mu = p.rho * p.nu
     scale = 1.0 if p.table is None else p.displacement / p.table.displacement
     return PumpMotorPrepared(d=d, k_cs=p.c_s * d / mu, k_comp=d / p.beta,
-                          k_st=p.c_st * d23 * jnp.sqrt(2.0 / p.rho), k_v=p.c_v * d * mu, k_f=p.c_f * d,
-                          k_h=0.5 * p.c_h * p.rho * d * d23,
-                          table_scale=jnp.asarray(scale, jnp.result_type(d)))
+                             k_st=p.c_st * d23 * jnp.sqrt(2.0 / p.rho), k_v=p.c_v * d * mu, k_f=p.c_f * d,
+                             k_h=0.5 * p.c_h * p.rho * d * d23,
+                             table_scale=jnp.asarray(scale, jnp.result_type(d)))
 
 
 def _smooth_parts(p, x, omega):

@@ -139,7 +139,7 @@ def prepare(design: ConventionalDesign, groups=STRAIGHT) -> ConventionalPrepared
     pv = veh.prepare(design.vehicle)
     p = pv.params
     return ConventionalPrepared(design=design, vehicle=pv,
-                        m_eff=p.chassis.mass + 4.0 * pv.inertia / (p.tire.radius * p.tire.radius))
+                                m_eff=p.chassis.mass + 4.0 * pv.inertia / (p.tire.radius * p.tire.radius))
 
 
 def initial_state(pp: ConventionalPrepared, groups, soc0, v0=0.0, dtype=jnp.float32) -> ConvState:
