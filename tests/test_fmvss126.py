@@ -4,7 +4,9 @@ import math
 import numpy as np
 import pytest
 
+import hydrojax as hj
 from hydrojax import fmvss126 as fm
+from hydrojax.reports.fmvss126 import authority
 
 
 def test_handwheel_profile_matches_the_definition():
@@ -62,8 +64,6 @@ def test_the_report_authority_is_the_models_machine_and_friction_circle():
     figure is the ideal G D dp / (2 pi eta_g) through both wheels of a side at arm T/2 (to the smooth signs' 1e-6);
     with the shipped losses a pumping machine absorbs more (its loss torque adds, a few per cent at 80 km/h); the
     brake figure is the friction circle at the wheel's load, and more once it gives up its cornering force."""
-    import hydrojax as hj
-    from hydrojax.reports.fmvss126 import authority
     d = hj.paper_design()
     lossless = d.replace(**{f"wheel_pm.{k}": 0.0 for k in ("c_s", "c_st", "c_v", "c_f", "c_h")})
     a0, a = authority(lossless), authority(d)

@@ -7,11 +7,13 @@ import itertools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from hydrojax import optimal as op
 from hydrojax.design import paper_design
 from hydrojax.models import QUASI_STATIC
+from hydrojax.reports.optimal import _below
 from hydrojax.scenarios import drive_cycle
 from hydrojax.simulate import simulate
 
@@ -215,8 +217,6 @@ def test_bound_refuses_a_maneuver_and_a_stage_shorter_than_the_crank():
 def test_the_report_rechecks_exactly_the_full_distance_valid_designs_below_their_heuristic():
     """reports.optimal re-bounds on finer grids the designs whose bound lies under the heuristic: those that drove
     at least GAP_MIN_DISTANCE of the trace and are valid; a design that fell behind answers another task."""
-    import pandas as pd
-    from hydrojax.reports.optimal import _below
     full = op.trace_distance(drive_cycle("hwfet"))
     df = pd.DataFrame({"hwfet.distance_m": [full, full, 0.9 * full, full, full],
                        "hwfet.mpg_dp": [10.0, 9.9, 9.0, 9.0, np.nan],

@@ -1,5 +1,11 @@
 """The whole hybrid truck through the public interface (issue #4): design handling, rules, and simulations on cycle
 excerpts (full cycles are for reports; the closing note gives their numbers)."""
+import json
+import os
+import subprocess
+import sys
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -49,7 +55,6 @@ def test_a_design_is_the_same_whatever_the_x64_mode_it_was_built_in():
     not depend on JAX's x64 mode: a design built where float64 is enabled (this suite) and one built where it is
     not (the command-line tools) have one tree structure, hence one compiled program. Before, the line's step
     differed at float32 rounding (994.21965 against 994.21968 W) and the tuner traced its gradient twice."""
-    import jax
     with jax.enable_x64(False):
         d32 = hj.paper_design("FWD")
     d64 = hj.paper_design("FWD")
@@ -218,8 +223,8 @@ def test_loss_minimising_engagement_lowers_the_machine_losses(paper):
 
 def test_paper_designs_built_in_either_precision_stack_together():
     """A float32 sweep task (x64 off) that built a paper design first must not keep it out of a float64 batch: the
-    cached design is per precision (its tables' static grids are in that precision)."""
-    import jax
+    cached design is per precision (the derived defaults resolve computes are in that precision; the tables are
+    host float64 either way)."""
     with jax.enable_x64(False):
         hj.paper_design("FWD")
     assert len(hj.check_rules(hj.stack_designs([hj.paper_design("FWD"), hj.paper_design("FWD-110")]))) == 2
@@ -231,10 +236,6 @@ def test_the_suites_xla_codegen_gives_the_default_codegens_results(paper):
     same 60 s of UDDS in a process on the defaults agrees with this process to float32 rounding: rtol 1e-4 (the
     largest difference measured, 4e-4, is on the audit residual, compared here against the scale of its terms; the
     residuals, in %, to 1e-3 points)."""
-    import json
-    import os
-    import subprocess
-    import sys
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "fusion_emitters" not in f)
     code = ("import json, hydrojax as hj\n"
             "m, _ = hj.simulate(hj.drive_cycle('udds', duration_s=60), [hj.paper_design()])\n"

@@ -37,8 +37,8 @@ import jax.numpy as jnp
 from ..params import param, pytree_dataclass, static, state
 
 __all__ = ["ChassisParams", "ChassisPrepared", "PRESETS", "preset", "resolve", "check", "yaw_inertia_default",
-           "prepare", "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles", "wheel_angles",
-           "steer_understeer", "lift_lateral_acceleration", "wheel_velocities",
+           "prepare", "axle_loads", "normal_loads", "roll_angle", "aero_drag", "grade_force", "steer_angles",
+           "wheel_angles", "steer_understeer", "lift_lateral_acceleration", "wheel_velocities",
            "to_wheel_frame", "to_body_frame", "yaw_moment", "LOAD_TRANSFER_MODES"]
 _TRANSFER_FLOOR = 1e-9   # kg: load transfer per unit a_y of an axle with none (no lift: a huge, finite a_y)
 

@@ -530,8 +530,8 @@ def engine_and_pump(pp: HybridPrepared, s: TruckState, u: TruckInputs, nodes: No
                       t_load=t_load, omega_mid=omega_e_mid, firing=fire, fuel=fuel)
 
 
-def hp_balance(pp: HybridPrepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels: WheelMachines, engine: EnginePump,
-               wg: Wheels, dt) -> HPBalance:
+def hp_balance(pp: HybridPrepared, s: TruckState, nodes: Nodes, cmd: Commands, wheels: WheelMachines,
+               engine: EnginePump, wg: Wheels, dt) -> HPBalance:
     """The HP node's flows (machines, the accessory motor while the engine is off, engine starts and machine spin-ups,
     relief) and both vessels over the step."""
     d = pp.design

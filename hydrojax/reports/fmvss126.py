@@ -403,8 +403,9 @@ def render_md(f: pd.DataFrame, info, presets, auth, closing, tuned=None) -> str:
     L += ["", "Authority from the model's numbers (SOC 0.6, 55 cc/rev, gear 4.00, R = 0.39 m, T = 1.70 m): one-side "
           "reduction, both P/Ms of a side pumping at x = 1 at the 80 km/h entry speed (the machine model's torque, its "
           "losses included, through the gear); the same at 40 MPa; one side pumping and the other motoring; braking "
-          "the outer front wheel within its friction circle at 0.6 g (and if it gave up all its cornering force). The paper's estimates: ~3 kN m at 17.6 MPa, 7 kN m at 40 MPa, 5-6 kN m for one braked "
-          "outer front wheel (SPEC §7).", "",
+          "the outer front wheel within its friction circle at 0.6 g (and if it gave up all its cornering force). "
+          "The paper's estimates: ~3 kN m at 17.6 MPa, 7 kN m at 40 MPa, 5-6 kN m for one braked outer front wheel "
+          "(SPEC §7).", "",
           "| chassis | HP (MPa) | one side (kN m) | one side at 40 MPa | both sides | brake, outer front | "
           "brake, no cornering | Fz outer front (kN) |", "|---|---|---|---|---|---|---|---|"]
     for chassis in CHASSIS:

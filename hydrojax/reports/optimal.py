@@ -324,10 +324,10 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
         fwd = int((lag & (df["layout"].astype(str) == "FWD").to_numpy()).sum())
         lag_txt = (f"{int(lag.sum())}, {fwd}, {np.median(lag_s[lag]):.0f}, {np.max(lag_s[lag]):.0f}" if lag.any()
                    else "0")
-        lines.append(f"| {c} | {int(both.sum())} | {int(full.sum())} | {int((full & (ratio < 0)).sum())} | "
+        below = np.isin(np.arange(len(df)), _below(df, c))       # the rows recheck_rows bounds again
+        lines.append(f"| {c} | {int(both.sum())} | {int(full.sum())} | {int(below.sum())} | "
                      f"{int(more.sum())} | {smallest} | {int(behind.sum())} | {int((behind & (ratio < 0)).sum())} | "
                      f"{lag_txt} |")
-        below = full & (ratio < 0)
         if below.any():
             notes.append(f"{c.upper()}: {int(below.sum())} design(s) with mpg_dp below mpg_raw, by at most "
                          f"{-100 * np.min(ratio[below]):.2f} %, inside the bound's own grid and step error (its "
