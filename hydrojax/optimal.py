@@ -73,7 +73,8 @@ from . import vehicle as veh
 
 __all__ = ["Settings", "Tables", "Path", "PENALTY", "STAGE_TOLERANCE", "LAG_COST", "METRICS", "REPLAY_METRICS",
            "CYCLE_METRICS", "COMBINED_METRICS", "GAP_MIN_DISTANCE", "control_gap", "trace_distance", "engine_states",
-           "tables", "transition", "backward", "forward", "solve", "bound", "replay"]
+           "tables", "transition", "backward", "forward", "solve", "start_cost", "surplus_credit", "bound",
+           "replay"]
 
 PENALTY = 1.0e3       # kg: the cost of an infeasible state; a cost-to-go above half of it means "no feasible path"
 # m/s: the speed a stage may lose behind the trace beyond the hardware's best at any oil fraction (summed over its
@@ -103,6 +104,11 @@ METRICS = {
                              "hardware's limit; the bound follows it as closely as the hardware can there)",
     "dp_lag_s": "time in stages where the bound's path falls behind more than the hardware must (no command "
                 "sequence keeps up: typically the first launch from a low start charge)",
+    "dp_surplus_kg": "the fuel the end's oil above the start would save had the cycle begun with it: the backward "
+                     "pass's cost-to-go at the start, at y0 minus at the end's oil fraction (surplus_credit; NaN "
+                     "where the path falls behind, dp_lag_s > 0, whose cost-to-go holds lag costs)",
+    "mpg_dp_credited": "MPG of the DP bound with dp_surplus_kg credited (a variant: the surplus a cycle's last "
+                       "braking forces valued at the bound's own cost of oil; mpg_dp credits nothing)",
 }
 REPLAY_METRICS = {            # bound(..., replay=True)
     "mpg_dp_replay": "the DP's engine commands replayed in the quasi-static model itself (its engine speed dynamics "
@@ -522,12 +528,27 @@ def forward(t: Tables, checkpoints, m: int, seg: int):
 
 
 def solve(t: Tables, m: int, seg: int):
-    """``(path, y_end, j0)`` of one design's tables: the backward pass, then the forward one; ``j0`` the
-    cost-to-go at the start state."""
+    """``(path, y_end, j_start)`` of one design's tables: the backward pass, then the forward one; ``j_start`` (N,)
+    the cost-to-go at the first stage over the grid, the engine off for long (:func:`start_cost`)."""
     j0, checkpoints = backward(t, m, seg)
     path, y_end = forward(t, checkpoints, m, seg)
-    i0 = jnp.round((t.y0 - t.lo) / t.h).astype(jnp.int32)
-    return path, y_end, j0[m - 1, i0]
+    return path, y_end, j0[m - 1]
+
+
+def start_cost(t: Tables, j_start, y=None):
+    """The cost-to-go at the first stage from oil fraction ``y`` (linear on the grid; default the start ``y0``, a
+    grid point, read exactly): the least fuel (plus lag costs) from there to the end at ``y0`` or above."""
+    if y is None:
+        return j_start[jnp.round((t.y0 - t.lo) / t.h).astype(jnp.int32)]
+    return _lerp(j_start, y, t.lo, t.h)
+
+
+def surplus_credit(t: Tables, j_start, y_end):
+    """The fuel the path's end oil above the start (``y_end - y0``, forced where the cycle's last braking fills the
+    accumulator beyond what the path can spend) would save had the cycle begun with it:
+    ``start_cost(y0) - start_cost(y_end)``, the bound's own value of that oil (kg; negative below ``y0``). The
+    cost-to-go counts lag costs where a path falls behind, so the credit is fuel only where the path does not."""
+    return start_cost(t, j_start) - start_cost(t, j_start, y_end)
 
 
 # ------------------------------------------------------------------------------------------------ the batch
@@ -541,13 +562,14 @@ def _program(settings: Settings, scen_key, m: int, dtype, keep_path: bool, repla
         def run(designs, scen):
             def one(d, soc0):
                 t = tables(d, scen.replace(soc0=soc0), settings, dtype)
-                path, y_end, j0 = solve(t, m, settings.segment)
+                path, y_end, j_start = solve(t, m, settings.segment)
+                j0 = start_cost(t, j_start)
                 hw_limited = jnp.sum(t.dt * t.active * (t.short_best > STAGE_TOLERANCE))
                 lag_s = jnp.sum(t.dt * (path.lag > 0.0))
                 out = dict(fuel=jnp.sum(path.fuel), hw_limited=hw_limited, lag_s=lag_s,
                            starts=jnp.sum(path.started * t.active),
                            on_time=jnp.sum(jnp.where(path.control > 0, t.dt * t.active, 0.0)), y_end=y_end,
-                           y0=t.y0, j0=j0,
+                           y0=t.y0, j0=j0, credit=surplus_credit(t, j_start, y_end),
                            feasible=jnp.min(path.feasible) * (j0 < 0.5 * PENALTY))
                 if replay:
                     n_stages = int(round(scen.duration_s / settings.dt))       # the padding stages stay out
@@ -600,6 +622,10 @@ def bound(scenario: Scenario, designs, settings: Settings = Settings(), dtype=jn
            "dp_feasible": feasible.astype(np.float64),
            "dp_hardware_limited_s": out["hw_limited"].astype(np.float64),
            "dp_lag_s": out["lag_s"].astype(np.float64)}
+    credit = np.where(feasible & (res["dp_lag_s"] == 0.0), out["credit"].astype(np.float64), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        res["dp_surplus_kg"] = credit
+        res["mpg_dp_credited"] = np.where(fuel - credit > 0.0, mx.mpg(dist, fuel - credit, density), np.nan)
     if replay:
         res.update({k: np.where(feasible, v, np.nan) for k, v in _replay_metrics(out["replay"], batch, n).items()})
     if keep_path:

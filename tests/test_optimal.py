@@ -37,13 +37,14 @@ def _tables(dv, limited, q_pump, fuel_rate, *, n=5, y0=0.5, start_fuel=3e-3, fir
                      h=jnp.asarray(1.0 / (n - 1), f), dt=jnp.asarray(1.0, f), active=jnp.ones(k, f))
 
 
-def _brute_force(t: op.Tables, m: int, step):
+def _brute_force(t: op.Tables, m: int, step, y_start=None):
     """The least fuel over every control sequence (latch rules enforced here, independently of the DP's machine),
-    ``step(y, k, control, started) -> (y_next, fuel, ok)`` the plant; the engine starts off for long."""
+    ``step(y, k, control, started) -> (y_next, fuel, ok)`` the plant; the engine starts off for long, from oil
+    ``y_start`` (default ``t.y0``), and ends at ``t.y0`` or above."""
     k_n, n_c = t.dv_wheel.shape[0], t.rows.shape[0]
     best, best_seq = np.inf, None
     for seq in itertools.product(range(n_c), repeat=k_n):
-        y, on, tau, fuel, ok = float(t.y0), False, 10 ** 6, 0.0, True
+        y, on, tau, fuel, ok = float(t.y0 if y_start is None else y_start), False, 10 ** 6, 0.0, True
         for k, c in enumerate(seq):
             if on and c == 0 and tau < float(t.n_on) or not on and c > 0 and tau < float(t.n_off):
                 ok = False
@@ -62,8 +63,8 @@ def _brute_force(t: op.Tables, m: int, step):
 
 
 def _solve(t, m, seg):
-    path, y_end, j0 = jax.jit(op.solve, static_argnums=(1, 2))(t, m, seg)
-    return float(jnp.sum(path.fuel)), float(j0), path, float(y_end)
+    path, y_end, j_start = jax.jit(op.solve, static_argnums=(1, 2))(t, m, seg)
+    return float(jnp.sum(path.fuel)), float(op.start_cost(t, j_start)), path, float(y_end)
 
 
 def test_dp_equals_brute_force_on_a_grid_aligned_problem():
@@ -135,6 +136,27 @@ def test_dp_matches_brute_force_on_a_smooth_problem():
     assert j0 == pytest.approx(fuel, rel=0.02)
 
 
+def test_a_forced_end_surplus_is_credited_at_what_it_saves_from_the_start():
+    # the last stage's braking (+0.75) fills the accumulator from the lowest charge the path can reach (0) to 0.75,
+    # above the start's 0.5, whatever the engine does before: the end's surplus of 0.25 is forced. What it is worth
+    # is what a start with it saves: the enumeration from 0.75 needs the engine one stage fewer than from 0.5
+    dv = np.array([[-0.5] * 5, [-0.25] * 5, [-0.25] * 5, [0.75] * 5])
+    t = _tables(dv, np.zeros_like(dv), [0.25], [1.0e-3], n_on=1)
+    grid_q, grid_fuel = [0.0, 0.25], [0.0, 1.0e-3]
+
+    def step(y, k, c, started):
+        y1 = y + dv[k, 0] + grid_q[c]
+        return y1, started * 3e-3 + grid_fuel[c], 0.0 <= y1 <= 1.0
+
+    best, _ = _brute_force(t, 1, step)
+    from_end, _ = _brute_force(t, 1, step, y_start=0.75)
+    path, y_end, j_start = jax.jit(op.solve, static_argnums=(1, 2))(t, 1, 2)
+    assert float(jnp.sum(path.fuel)) == pytest.approx(best, rel=1e-9) and float(y_end) == pytest.approx(0.75)
+    assert float(op.start_cost(t, j_start, jnp.asarray(0.75))) == pytest.approx(from_end, rel=1e-9)
+    credit = float(op.surplus_credit(t, j_start, y_end))
+    assert credit == pytest.approx(best - from_end, rel=1e-9) and credit == pytest.approx(1.0e-3, rel=1e-9)
+
+
 def test_latch_machine_counts_and_forbids():
     nxt, started, firing, tau, on = op.engine_states(3, 2)
     assert list(tau) == [1, 2, 3, 1, 2, 3] and list(on) == [False] * 3 + [True] * 3
@@ -178,6 +200,14 @@ def test_dp_is_below_the_heuristic_and_ends_charge_sustaining(dp, udds_excerpt, 
     assert np.all(dp["fuel_kg_dp"][valid] <= m["fuel_kg_corrected"][valid]), (dp["fuel_kg_dp"], m["fuel_kg_corrected"])
     # the end holds at least the start's oil (the terminal constraint), no correction applied
     assert np.all(dp["soc_error_dp"] >= -1e-6)
+    # the surplus above it credited at the bound's own cost of oil: defined where the path keeps up, never a debit
+    # beyond the half grid step the end may sit below y0, and a credited bound is at least the bound
+    keeps_up = dp["dp_lag_s"] == 0.0
+    assert keeps_up.any() and np.all(np.isfinite(dp["dp_surplus_kg"][keeps_up]))
+    assert np.all(np.isnan(dp["dp_surplus_kg"][~keeps_up]))
+    surplus = keeps_up & (dp["soc_error_dp"] >= 0.0)
+    assert np.all(dp["dp_surplus_kg"][surplus] >= 0.0)
+    assert np.all(dp["mpg_dp_credited"][surplus] >= dp["mpg_dp"][surplus])
     assert np.all(dp["engine_starts_dp"] >= 1.0)
     # the forward pass follows the backward pass's cost-to-go: its fuel is what the backward pass promised
     assert np.allclose(dp["fuel_kg_dp"], dp["dp_backward_kg"], rtol=0.01)

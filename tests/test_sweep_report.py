@@ -200,3 +200,26 @@ def test_report_html_holds_every_feasible_design_and_loads_nothing_from_elsewher
     assert [c[0] for c in calls] == ["pareto", "parallel"]
     assert all("showSendToCloud:false" in c[1] for c in calls)            # no button that uploads the data
     assert "python -m hydrojax.sweep show" in page and "d0" in page.split("The front's designs")[1]
+
+
+def test_report_html_draws_the_second_front_on_the_dp_bounds(tmp_path):
+    # scenarios.optimal: the page's second scatter ranks the same designs on their DP bounds (combined.mpg_label ->
+    # combined.mpg_label_dp), its front the non-dominated set of those values, not the heuristic's
+    df = _results()
+    _, feas, front = _front(df)
+    rng = np.random.default_rng(1)
+    df["combined.mpg_label_dp"] = df["combined.mpg_label"] * rng.uniform(1.05, 1.4, len(df))
+    write_report(str(tmp_path), df, _config(), front)
+    page = (tmp_path / "report.html").read_text()
+    calls = re.findall(r"Plotly\.newPlot\('(\w+)',", page)
+    assert calls == ["pareto", "pareto_dp", "parallel"]
+    dp = _figure(page, "pareto_dp")
+    ids = {t["name"].split(" (")[0]: [row[0] for row in t["customdata"]] for t in dp["data"]}
+    vals = df[["combined.mpg_label_dp", "accel.t_0_60_s"]].to_numpy(float)
+    dp_front = non_dominated(vals, ["max", "min"], feas)
+    assert sorted(ids["Pareto front"]) == sorted(df["design_id"][dp_front])
+    assert set(df["design_id"][dp_front]) != set(df["design_id"][front])       # a different front, drawn as such
+    trace = next(t for t in dp["data"] if t["name"].startswith("meets every constraint"))
+    rows = df.set_index("design_id").loc[ids["meets every constraint"]]
+    np.testing.assert_allclose(_array(trace["y"]), rows["combined.mpg_label_dp"])
+    assert "(DP bound)" in dp["layout"]["title"]["text"]

@@ -67,15 +67,49 @@ def paper_rows():
             mpg_dp=dp["mpg_dp"][0], mpg_label_dp=dp["mpg_label_dp"][0], fuel_kg_dp=dp["fuel_kg_dp"][0],
             dp_backward_kg=dp["dp_backward_kg"][0], engine_starts_dp=dp["engine_starts_dp"][0],
             engine_on_s_dp=dp["engine_on_s_dp"][0], soc_error_dp=dp["soc_error_dp"][0], dp_lag_s=dp["dp_lag_s"][0],
+            dp_surplus_kg=dp["dp_surplus_kg"][0], mpg_dp_credited=dp["mpg_dp_credited"][0],
             mpg_dp_replay=dp["mpg_dp_replay"][0], soc_error_dp_replay=dp["soc_error_dp_replay"][0],
             lag_dp_replay_mps=dp["lag_dp_replay_mps"][0],
             mpg_raw=h["mpg_raw"][0], mpg_label=h["mpg_label"][0], fuel_kg=h["fuel_kg"][0],
             fuel_kg_corrected=h["fuel_kg_corrected"][0], engine_starts=h["engine_starts"][0],
             soc_change=h["soc_end"][0] - h["soc_start"][0], flags=int(h["flags"][0]),
             conventional_mpg=conv["mpg_raw"][0], conventional_mpg_label=conv["mpg_label"][0])
-        rows[c]["control_gap"] = float(op.control_gap(rows[c]["mpg_dp"], rows[c]["mpg_raw"], h["distance_m"][0],
-                                                      op.trace_distance(drive_cycle(c))))
+        for gap, mpg in (("control_gap", "mpg_dp"), ("control_gap_credited", "mpg_dp_credited")):
+            rows[c][gap] = float(op.control_gap(rows[c][mpg], rows[c]["mpg_raw"], h["distance_m"][0],
+                                                op.trace_distance(drive_cycle(c))))
     return {c: {k: float(v) for k, v in r.items()} for c, r in rows.items()}
+
+
+# what the DP's reduced transition leaves out, removed from the replayed model one term after another (cumulative)
+REPLAY_TERMS = ("the model as it is", "gas adiabatic (tau 1e9 s, both vessels)",
+                "and engine inertia 0.01 kg m^2", "and speed reference filter tau_ref 0.01 s")
+
+
+def _without_terms(d):
+    """The design of each :data:`REPLAY_TERMS` row."""
+    a = d.replace(accumulator=d.accumulator.replace(tau=1e9), reservoir=d.reservoir.replace(tau=1e9))
+    b = a.replace(engine=a.engine.replace(j_eq=0.01))
+    return [d, a, b, b.replace(engine=b.engine.replace(tau_ref=0.01))]
+
+
+def replay_terms():
+    """The paper design's DP commands on each cycle replayed in the quasi-static model with the terms of
+    :data:`REPLAY_TERMS` removed one after another: the replay's end oil fraction against the DP's, and its MPG
+    (charge-sustaining corrected) against the bound's, plain and with its surplus credited."""
+    p = paper_design()
+    rows = []
+    for c in CYCLES:
+        dp = op.bound(drive_cycle(c), [p], keep_path=True, replay=False)
+        power = np.asarray(dp["tables"].power)[0][np.asarray(dp["path"].control)[0]]
+        variants = _without_terms(p)
+        r = op.replay(drive_cycle(c), variants, np.repeat(power[None], len(variants), axis=0))
+        y_dp = float(dp["soc_error_dp"][0])
+        for k, label in enumerate(REPLAY_TERMS):
+            rows.append(dict(cycle=c, variant=label, y_end_minus_dp=float(r["soc_error_dp_replay"][k]) - y_dp,
+                             vs_bound=float(r["mpg_dp_replay"][k] / dp["mpg_dp"][0] - 1.0),
+                             vs_credited=float(r["mpg_dp_replay"][k] / dp["mpg_dp_credited"][0] - 1.0),
+                             lag_mps=float(r["lag_dp_replay_mps"][k])))
+    return rows
 
 
 def convergence_rows():
@@ -141,7 +175,7 @@ def recheck_rows(df, designs):
 
 
 _DP_COLUMNS = ("mpg_dp", "mpg_label_dp", "fuel_kg_dp", "engine_starts_dp", "dp_feasible", "dp_lag_s",
-               "dp_hardware_limited_s")
+               "dp_hardware_limited_s", "soc_error_dp", "dp_surplus_kg", "mpg_dp_credited")
 _HEURISTIC_COLUMNS = ("distance_m", "trace_s_excused", "mpg_raw", "fuel_kg_corrected", "engine_starts", "flags")
 
 
@@ -210,7 +244,34 @@ def _f(x, nd=4):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}g}"
 
 
-def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
+def _replay_table(replay) -> list[str]:
+    """The replay's drift term by term (:func:`replay_terms`' rows; nothing without them)."""
+    if not replay:
+        return []
+    terms = {(r["cycle"], r["variant"]): r for r in replay}
+    lines = ["What the DP's reduced state leaves out, removed from the replayed model one term after another (end "
+             "oil fractions: the replay's end - start minus the DP's; MPG against the bound and against the bound "
+             "with its surplus credited):", "",
+             "| replayed model | UDDS end - DP's end | vs bound | vs credited | largest lag (m/s) "
+             "| HWFET end - DP's end | vs bound | vs credited | largest lag (m/s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for label in REPLAY_TERMS:
+        cells = []
+        for c in CYCLES:
+            r = terms[(c, label)]
+            cells += [f"{r['y_end_minus_dp']:+.3f}", f"{100 * r['vs_bound']:+.2f} %",
+                      f"{100 * r['vs_credited']:+.2f} %", f"{r['lag_mps']:.2f}"]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    text = [f"{c.upper()} {terms[(c, REPLAY_TERMS[0])]['y_end_minus_dp']:+.3f} -> "
+            f"{terms[(c, REPLAY_TERMS[-1])]['y_end_minus_dp']:+.3f}" for c in CYCLES]
+    lines += ["", "The replay's end minus the DP's, with every term -> without the three: " + ", ".join(text) + ". "
+              "What remains is the rest of what the DP's transition and the model do differently (the wheel side "
+              "at pinned oil fractions on the trace, interpolated between them; the two-stage oil update), not split "
+              "further.", ""]
+    return lines
+
+
+def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None, replay=()):
     s = op.Settings()
     trace_km = {c: op.trace_distance(drive_cycle(c), s) / 1000.0 for c in CYCLES}
     lines = ["# The DP fuel bound: the best each design can do", "",
@@ -230,10 +291,13 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
              ("DP fuel (kg)", "fuel_kg_dp", 4), ("backward pass's cost-to-go at the start (kg)", "dp_backward_kg", 4),
              ("DP engine starts", "engine_starts_dp", 3), ("DP engine on time (s)", "engine_on_s_dp", 4),
              ("DP end - start oil fraction", "soc_error_dp", 3),
+             ("what that surplus saves from the start, `dp_surplus_kg` (kg)", "dp_surplus_kg", 3),
+             ("DP bound, surplus credited, `mpg_dp_credited` (variant)", "mpg_dp_credited", 4),
              ("heuristic `mpg_raw`", "mpg_raw", 4), ("heuristic `mpg_label`", "mpg_label", 4),
              ("heuristic fuel, CS-corrected (kg)", "fuel_kg_corrected", 4),
              ("heuristic engine starts", "engine_starts", 3), ("heuristic end - start SOC", "soc_change", 3),
              ("**control gap** `mpg_dp / mpg_raw - 1`", "control_gap", 3),
+             ("control gap, surplus credited (variant)", "control_gap_credited", 3),
              ("conventional truck `mpg_raw` (dynamic model)", "conventional_mpg", 4),
              ("DP's commands replayed in the model, `mpg_dp_replay` (CS-corrected)", "mpg_dp_replay", 4),
              ("replay end - start oil fraction", "soc_error_dp_replay", 3),
@@ -241,6 +305,8 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
     for label, key, nd in table:
         if key == "control_gap":
             lines.append(f"| {label} | **{100 * u[key]:.1f} %** | **{100 * h[key]:.1f} %** |")
+        elif key == "control_gap_credited":
+            lines.append(f"| {label} | {100 * u[key]:.1f} % | {100 * h[key]:.1f} % |")
         else:
             lines.append(f"| {label} | {_f(u[key], nd)} | {_f(h[key], nd)} |")
     lines += ["",
@@ -260,18 +326,32 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
                  if h["mpg_dp"] < h["conventional_mpg"] else "."), "",
               "The forward pass's fuel (a real command sequence through the DP's transition) against the backward "
               f"pass's promise: {100 * (u['fuel_kg_dp'] / u['dp_backward_kg'] - 1):+.2f} % on UDDS, "
-              f"{100 * (h['fuel_kg_dp'] / h['dp_backward_kg'] - 1):+.2f} % on HWFET. The end holds at least the "
-              "start's oil (the terminal constraint); above it where the cycle's last braking, which the fixed "
-              "hydraulic-first blend sends into the accumulator, leaves more than the engine-off path can spend "
-              "(HWFET: that surplus is not credited, so the bound there is conservative by its value).", "",
+              f"{100 * (h['fuel_kg_dp'] / h['dp_backward_kg'] - 1):+.2f} % on HWFET.", "",
+              "**The end's surplus.** The end holds at least the start's oil (the terminal constraint), here "
+              f"{u['soc_error_dp']:.3f} (UDDS) and {h['soc_error_dp']:.3f} (HWFET) of the oil fraction above it (the "
+              f"grid step is {1 / (s.soc_points - 1):.2f}). Each cycle ends with a stop, which the model's fixed "
+              "hydraulic-first blend brakes into the accumulator whatever the engine did before; a path that could "
+              "end lower would burn less, so what the bound leaves above the start beyond a grid step is oil no "
+              "command sequence could spend. Ending exactly at the start would take the brake split as a control "
+              "(friction braking the surplus away at that stop) and burn the same fuel: `mpg_dp` is that exactly "
+              "charge-sustaining bound, and credits nothing. What the surplus is worth, had the cycle begun with "
+              "it (the backward pass's own cost-to-go, `optimal.surplus_credit`): "
+              f"{1000 * u['dp_surplus_kg']:.1f} g ({100 * u['dp_surplus_kg'] / u['fuel_kg_dp']:.2f} % of the "
+              f"bound's fuel, UDDS) and {1000 * h['dp_surplus_kg']:.1f} g "
+              f"({100 * h['dp_surplus_kg'] / h['fuel_kg_dp']:.2f} %, HWFET). The heuristic's `mpg_raw` credits its "
+              f"own surplus ({u['soc_change']:.3f} and {h['soc_change']:.3f} of SOC) through its charge-sustaining "
+              "correction, so the plain gap compares a credited run with an uncredited bound and understates what a "
+              "better controller wins; the credited row above is the like-for-like variant.", "",
               "The replay runs the DP's engine commands, stage by stage, in the quasi-static model itself (its gas "
               "relaxation to the wall, the engine's speed dynamics and the latch), open loop. Corrected as the "
               f"heuristic is, it lands {100 * (u['mpg_dp_replay'] / u['mpg_dp'] - 1):+.1f} % (UDDS) and "
-              f"{100 * (h['mpg_dp_replay'] / h['mpg_dp'] - 1):+.1f} % (HWFET) from the bound. Its end SOC drifts "
-              "from the DP's (what the DP's reduced state leaves out, measured term by term in docs/model.md "
-              "section 27), and with the accumulator lower than the DP assumed it falls behind the trace at some "
-              f"launches by up to {u['lag_dp_replay_mps']:.2f} m/s (UDDS) and {h['lag_dp_replay_mps']:.2f} m/s "
-              "(HWFET): an open-loop replay is a check of the transition, not a controller.", "",
+              f"{100 * (h['mpg_dp_replay'] / h['mpg_dp'] - 1):+.1f} % (HWFET) from the bound, "
+              f"{100 * (u['mpg_dp_replay'] / u['mpg_dp_credited'] - 1):+.1f} % and "
+              f"{100 * (h['mpg_dp_replay'] / h['mpg_dp_credited'] - 1):+.1f} % from the bound with its surplus "
+              "credited (the replay's correction credits its own). Its end SOC drifts from the DP's, and with the "
+              "accumulator lower than the DP assumed it falls behind the trace at some launches by up to "
+              f"{u['lag_dp_replay_mps']:.2f} m/s (UDDS) and {h['lag_dp_replay_mps']:.2f} m/s (HWFET): an open-loop "
+              "replay is a check of the transition, not a controller.", ""] + _replay_table(replay) + [
               "## Grid and step convergence (the paper design)", "",
               "One setting changed at a time; MPG of the bound, its change against the defaults, and the forward "
               "pass against the backward one.", "",
@@ -304,6 +384,27 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None):
         v = v[np.isfinite(v)]
         q = np.percentile(v, [0, 10, 50, 90, 100]) if len(v) else [np.nan] * 5
         lines.append(f"| `{g}` | {len(v)} | " + " | ".join(f"{x:.1f} %" for x in q) + " |")
+    step = 1.0 / (s.soc_points - 1)
+    lines += ["", "**The end's surplus across the sweep** (as for the paper design above: oil the bound could not "
+              "spend; credited at what it saves from the start where the bound's path keeps up, `dp_lag_s` = 0; "
+              "credited gaps where the heuristic drove the trace):", "",
+              "| cycle | bounds keeping up | ending > 2 grid steps above the start | their median surplus (oil "
+              "fraction) | credit, median / max (% of the bound's fuel) | credited gap: min / median | credited "
+              "bound under mpg_raw |", "|---|---|---|---|---|---|---|"]
+    for c in CYCLES:
+        credit = df[f"{c}.dp_surplus_kg"].to_numpy(float)
+        keeps = valid & np.isfinite(credit)
+        surplus = df[f"{c}.soc_error_dp"].to_numpy(float)
+        above = keeps & (surplus > 2.0 * step)
+        pct = 100.0 * credit / df[f"{c}.fuel_kg_dp"].to_numpy(float)
+        gap_c = op.control_gap(df[f"{c}.mpg_dp_credited"], df[f"{c}.mpg_raw"], df[f"{c}.distance_m"],
+                               trace_km[c] * 1000.0)
+        g = gap_c[keeps & np.isfinite(gap_c)]
+        lines.append(f"| {c} | {int(keeps.sum())} | {int(above.sum())} | "
+                     + (f"{np.median(surplus[above]):.3f}" if above.any() else "-") + " | "
+                     + (f"{np.median(pct[keeps]):.2f} / {np.max(pct[keeps]):.2f} %" if keeps.any() else "-") + " | "
+                     + (f"{100 * np.min(g):.1f} / {100 * np.median(g):.1f} %" if len(g) else "-")
+                     + f" | {int((g < 0.0).sum())} |")
     lines += ["", "**The bound against the heuristic, design by design.** No controller that follows the trace "
               "can beat the bound, so a heuristic run above it is a bug in one of them or the bound's own "
               "discretisation error (the convergence table above):", "",
@@ -439,12 +540,14 @@ def _main(argv) -> int:
         conv = convergence_rows()
         print("the designs below their heuristic, on finer grids ...", flush=True)
         recheck = recheck_rows(df, designs)
-        data = dict(paper=paper, convergence=conv, recheck=recheck, timing=timing, varied=cfg.varied,
-                    wall_s=time.perf_counter() - t0)
+        print("the replay, term by term ...", flush=True)
+        terms = replay_terms()
+        data = dict(paper=paper, convergence=conv, recheck=recheck, replay_terms=terms, timing=timing,
+                    varied=cfg.varied, wall_s=time.perf_counter() - t0)
         write_atomic(data_json, json.dumps(data, indent=2) + "\n")
     _plot_gap(df, data["varied"], os.path.join(args.out, "optimal_gap.png"))
     md = report(data["paper"], data["convergence"], df, data["varied"], data["timing"], len(df), data["wall_s"],
-                data.get("recheck"))
+                data.get("recheck"), data.get("replay_terms", ()))
     write_atomic(os.path.join(args.out, "optimal.md"), md)
     print(f"written {args.out}/optimal.md ({time.perf_counter() - t0:.0f} s)", flush=True)
     return 0

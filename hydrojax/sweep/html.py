@@ -3,9 +3,10 @@
 Opens offline: plotly.js is inlined once, each figure's data sits in a ``<script type="application/json">`` block
 (``<id>-json``) that one inline script hands to ``Plotly.newPlot``, and nothing references another host. Sections:
 the Pareto scatter (every design, its inputs and metrics on hover; status, constraint and front marked; the
-references), parallel coordinates of the feasible designs with the front highlighted, the sensitivity chart when the
-sweep has one, and the front's designs with their ``show`` histories (linked where ``show_<id>/`` exists, else the
-command that draws them). Written from the same ``_Sweep`` the markdown report reads, so the numbers are the same.
+references), with ``scenarios.optimal`` the same scatter on the DP bounds (the second front), parallel coordinates
+of the feasible designs with the front highlighted, the sensitivity chart when the sweep has one, and the front's
+designs with their ``show`` histories (linked where ``show_<id>/`` exists, else the command that draws them).
+Written from the same ``_Sweep`` the markdown report reads, so the numbers are the same.
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from ..fileio import write_atomic
 
 __all__ = ["write_html", "FIGURES"]
 
-FIGURES = ("pareto", "parallel", "sensitivity")      # element ids of the figures (``<id>`` and ``<id>-json``)
+# element ids of the figures (``<id>`` and ``<id>-json``)
+FIGURES = ("pareto", "pareto_dp", "parallel", "sensitivity")
 # plotly.js's modebar: no "send to Chart Studio" button (plotly.js 3 shows it by default; it uploads the data)
 _CONFIG = "responsive:true,displaylogo:false,showSendToCloud:false"
 WEBGL_ABOVE = 5000             # designs above which the scatter is drawn with WebGL (SVG slows down past ~10k points)
@@ -50,7 +52,7 @@ def _cell(v):
     return f"{x:.5g}" if np.isfinite(x) else str(x)
 
 
-def _pareto(sw, xi, yi):
+def _pareto(sw, xi, yi, what=""):
     import plotly.graph_objects as go  # heavy: plotly only for report.html
     x, y = sw.values[:, xi], sw.values[:, yi]
     columns = list(dict.fromkeys(sw.metrics + sw.varied + [c["metric"] for c in sw.constraints]))
@@ -96,7 +98,7 @@ def _pareto(sw, xi, yi):
                                      textposition="top right", customdata=data, hovertemplate=template,
                                      marker=dict(size=16, symbol=symbol, color=color, line=dict(color="black",
                                                                                                 width=1))))
-    fig.update_layout(title=f"{sw.name}: {int(sw.is_design.sum())} designs, {int(sw.feasible.sum())} feasible, "
+    fig.update_layout(title=f"{sw.name}{what}: {int(sw.is_design.sum())} designs, {int(sw.feasible.sum())} feasible, "
                             f"{int(sw.front.sum())} on the front (hover a point for its inputs and metrics)",
                       xaxis_title=f"{sw.metrics[xi]} ({sw.senses[xi]})",
                       yaxis_title=f"{sw.metrics[yi]} ({sw.senses[yi]})", height=700, template="plotly_white",
@@ -175,14 +177,18 @@ font-size:12px}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}th{b
 code{font-size:11px}"""
 
 
-def write_html(out_dir, sw, indices=None, kind=None) -> str:
-    """Write ``report.html`` for the sweep ``sw`` (``report._Sweep``) and, with ``indices`` (the sensitivity table)
-    and its ``kind``, its sensitivity chart. Returns the file name."""
+def write_html(out_dir, sw, indices=None, kind=None, dp=None) -> str:
+    """Write ``report.html`` for the sweep ``sw`` (``report._Sweep``); with ``dp`` (the same sweep ranked on its DP
+    bounds, ``scenarios.optimal``) its second front; with ``indices`` (the sensitivity table) and its ``kind``, its
+    sensitivity chart. Returns the file name."""
     from plotly.offline import get_plotlyjs  # heavy: plotly only for report.html
     figures = []
     if len(sw.metrics) >= 2:
         xi, yi = (0, 1) if sw.senses[0] == "min" and sw.senses[1] == "max" else (1, 0)
         figures.append(("pareto", "Pareto front", _pareto(sw, xi, yi)))
+        if dp is not None:
+            figures.append(("pareto_dp", "Pareto front on the DP bound (what each design's hardware could do under "
+                                         "the best engine controller)", _pareto(dp, xi, yi, " (DP bound)")))
     if sw.feasible.any() and (sw.varied or len(sw.metrics) > 1):
         figures.append(("parallel", "Feasible designs", _parallel(sw)))
     if indices is not None:

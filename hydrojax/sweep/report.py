@@ -686,7 +686,9 @@ def render_md(sw: _Sweep, figures: list[str], extra=()) -> str:
 def write_page(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> str:
     """Write ``report.html`` alone (as :func:`write_report` does; ``show --front`` re-writes it to link the front's
     histories once drawn)."""
-    return write_html(out_dir, _Sweep(results, config, pareto_mask), indices, config.get("sensitivity"))
+    dp_cfg = dp_config(config, results.columns)
+    return write_html(out_dir, _Sweep(results, config, pareto_mask), indices, config.get("sensitivity"),
+                      None if dp_cfg is None else _Sweep(results, dp_cfg, None))
 
 
 def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> list[str]:
@@ -701,7 +703,7 @@ def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None,
     figures = [_pareto_figure(out_dir, sw)]
     if sw.varied:
         figures.append(_effects_figure(out_dir, sw))
-    extra = []
+    extra, dp = [], None
     dp_cfg = dp_config(config, results.columns)
     if dp_cfg is not None:                                      # scenarios.optimal: the DP bound's front and gap
         dp = _Sweep(results, dp_cfg, None)
@@ -714,5 +716,5 @@ def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None,
         figures.append(sensitivity.figure(out_dir, indices, kind, sw.name, level))
         extra = extra + sensitivity.section(indices, kind, level)
     _write_atomic(os.path.join(out_dir, "report.md"), render_md(sw, figures, extra))
-    page = write_html(out_dir, sw, indices, config.get("sensitivity"))
+    page = write_html(out_dir, sw, indices, config.get("sensitivity"), dp)
     return figures + ["report.md", page]
