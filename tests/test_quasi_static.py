@@ -81,3 +81,32 @@ def test_agrees_with_the_dynamic_model_on_excerpts(designs, udds400):
     dyn, _ = simulate(acc, designs)
     err = qs["t_0_60_s"] / dyn["t_0_60_s"] - 1.0
     assert np.all(np.abs(err) < 0.02), err
+
+
+def test_the_fidelity_sample_spans_every_engagement_mode_and_layout():
+    # sweeps/paper.toml orders its LHS fastest: its first designs hold one engagement mode and one layout, so the
+    # fidelity report strides over the sweep instead
+    from hydrojax.reports.fidelity import sweep_designs
+    _, first, _ = sweep_designs("sweeps/paper.toml", 8)
+    _, strided, designs = sweep_designs("sweeps/paper.toml", 8, of=1024)
+    assert {(v["allocation.engagement"], v["layout"]) for v in first} == {(0, "4WD")}
+    assert len({(v["allocation.engagement"], v["layout"]) for v in strided}) == 8 and len(designs) == 8
+
+
+def test_the_fidelity_misses_split_trace_excursions_from_the_rest():
+    import pandas as pd
+    from hydrojax.reports.fidelity import misses
+    cols = {f"{c}.{k}.{m}": [0.0] * 4 for c in ("udds", "hwfet") for k in ("trace_s_excused", "engine_starts")
+            for m in ("dynamic", "quasi_static")}
+    df = pd.DataFrame(cols).assign(**{f"{c}.mpg_label.{m}": 10.0 for c in ("udds", "hwfet")
+                                      for m in ("dynamic", "quasi_static")})
+    df["layout"], df["allocation.engagement"] = "4WD", 0
+    df["combined_mpg_err_pct"] = [1.5, -0.2, -2.0, 0.4]
+    df.loc[0, "udds.trace_s_excused.dynamic"] = 30.0            # behind in one model only
+    df.loc[2, "hwfet.engine_starts.quasi_static"] = 3.0         # follows in both, another start count
+    lines, s = misses(df)
+    assert s["beyond"] == 2 and s["beyond_behind"] == 1 and s["followed"] == 3
+    assert s["followed_max_abs_pct"] == pytest.approx(2.0) and s["followed_within"] == pytest.approx(2 / 3)
+    table = [line for line in "\n".join(lines).splitlines() if line.startswith(("| 2 ", "| 0 "))]
+    assert [t.split(" | ")[0] for t in table] == ["| 2", "| 0"]               # the largest miss first
+    assert "The other 1 start their engines a different number of times" in " ".join(lines)

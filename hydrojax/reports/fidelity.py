@@ -1,10 +1,12 @@
 """The quasi-static model against the dynamic one: ``reports/fidelity.md`` (#16 item 2).
 
-Usage: ``python -m hydrojax.reports.fidelity [--config sweeps/paper.toml] [--designs 256] [--out reports]``.
-Everything is simulated here, both models in one process: the paper truck at every step size (MPG and 0-60 against
-the 10 ms dynamic model, ``fidelity_step.png``), the audit terms of both on each cycle (which mechanism moves the
-answer), and the first ``--designs`` designs of the sweep config (its LHS around the paper design): combined-label
-MPG, the EPA trace verdict and 0-60 per design, and the two Pareto fronts of the config's objectives. Per design: ``fidelity_designs.csv``.
+Usage: ``python -m hydrojax.reports.fidelity [--config sweeps/paper.toml] [--designs 256] [--of 1024] [--out
+reports]``. Everything is simulated here, both models in one process: the paper truck at every step size (MPG and
+0-60 against the 10 ms dynamic model, ``fidelity_step.png``), the audit terms of both on each cycle (which mechanism
+moves the answer), and ``--designs`` designs of the sweep config strided evenly over its first ``--of`` (its LHS
+around the paper design, every engagement mode and layout): combined-label MPG, the EPA trace verdict and 0-60 per
+design, where the misses come from, and the two Pareto fronts of the config's objectives. Per design:
+``fidelity_designs.csv``.
 """
 from __future__ import annotations
 
@@ -75,10 +77,12 @@ def step_study(design):
     return rows, refrow, ref
 
 
-def sweep_designs(config, n):
-    """(config, variations, designs): the first ``n`` designs of a sweep config that pass its rules."""
+def sweep_designs(config, n, of=None):
+    """(config, variations, designs): the first ``n`` designs of a sweep config that pass its rules; with ``of``,
+    every ``of // n``-th of its first ``of`` instead (a sweep orders its continuous sample fastest, then its choices
+    and grid, so the first ``n`` alone can hold one engagement mode only)."""
     cfg = load_config(config)
-    var = variations(cfg, 0, n)
+    var = variations(cfg, 0, n if of is None else of)[::1 if of is None else max(of // n, 1)][:n]
     designs = [build_design(cfg, v) for v in var]
     ok = [j for j, m in enumerate(check_rules(designs)) if not m]
     return cfg, [var[j] for j in ok], [designs[j] for j in ok]
@@ -152,6 +156,54 @@ def _write_designs(path, variations, dyn, qs):
             df[f"{c}.trace_s_excused.{tag}"] = res[c]["trace_s_excused"]
     df["combined_mpg_err_pct"] = _pct(df["combined.mpg_label.quasi_static"], df["combined.mpg_label.dynamic"])
     write_atomic(path, df.to_csv(index=False))
+    return df
+
+
+def misses(df, limit_pct=1.0):
+    """The designs of ``fidelity_designs.csv`` whose combined MPG errs beyond ``limit_pct``, with what either model
+    did differently there (EPA-excused seconds behind the trace, engine starts), and the agreement where neither
+    model fell behind: ``(markdown lines, summary dict)``."""
+    err = df["combined_mpg_err_pct"].to_numpy(float)
+    excused = {c: np.maximum(df[f"{c}.trace_s_excused.dynamic"].to_numpy(float),
+                             df[f"{c}.trace_s_excused.quasi_static"].to_numpy(float)) for c in ("udds", "hwfet")}
+    behind = (excused["udds"] > 0.0) | (excused["hwfet"] > 0.0)
+    out = np.abs(err) > limit_pct
+    starts_differ = np.zeros(len(df), bool)
+    for c in ("udds", "hwfet"):
+        starts_differ |= df[f"{c}.engine_starts.dynamic"].to_numpy(float) != df[f"{c}.engine_starts.quasi_static"]
+    rest = out & ~behind
+    followed = np.abs(err[~behind & np.isfinite(err)])
+    summary = dict(beyond=int(out.sum()), beyond_behind=int((out & behind).sum()), followed=int(followed.size),
+                   followed_max_abs_pct=float(followed.max()) if followed.size else float("nan"),
+                   followed_median_abs_pct=float(np.median(followed)) if followed.size else float("nan"),
+                   followed_within=float(np.mean(followed <= limit_pct)) if followed.size else float("nan"))
+    rows = []
+    for i in np.flatnonzero(out)[np.argsort(-np.abs(err[out]))]:
+        r = df.iloc[i]
+        cells = [str(i), str(r["layout"]), str(r["allocation.engagement"]), f"{err[i]:+.2f}"]
+        for c in ("udds", "hwfet"):
+            cells.append(f"{_pct(r[f'{c}.mpg_label.quasi_static'], r[f'{c}.mpg_label.dynamic']):+.2f}")
+        for key in ("trace_s_excused", "engine_starts"):
+            for c in ("udds", "hwfet"):
+                cells.append(f"{r[f'{c}.{key}.dynamic']:.0f} / {r[f'{c}.{key}.quasi_static']:.0f}")
+        rows.append(cells)
+    lines = [f"**Where the misses come from.** {summary['beyond']} designs lie beyond {limit_pct:g} % (row = the "
+             "row of `fidelity_designs.csv`; each pair dynamic / quasi-static):", "",
+             _md_table(["row", "layout", "engagement", "combined %", "UDDS %", "HWFET %", "UDDS s excused",
+                        "HWFET s excused", "UDDS starts", "HWFET starts"], rows),
+             f"{summary['beyond_behind']} of them fall behind the trace (at full pedal, which EPA excuses) in at "
+             "least one model on at least one cycle: there the quasi-static model's deadbeat driver and the "
+             "dynamic model's PI driver drive different speed histories below the trace (docs/model.md section "
+             "25). "
+             + (f"The other {int(rest.sum())} start their engines a different number of times in the two models "
+                "(the SOC thermostat's switching located at step ends, docs/model.md section 25). "
+                if rest.any() and np.all(starts_differ[rest]) else
+                f"The other {int(rest.sum())}: not explained here. " if rest.any() else "")
+             + "Over the "
+             f"{summary['followed']} designs neither model excuses a second on either cycle: largest error "
+             f"{summary['followed_max_abs_pct']:.2f} %, median {summary['followed_median_abs_pct']:.2f} %, "
+             f"{100 * summary['followed_within']:.1f} % within {limit_pct:g} %.", ""]
+    return lines, summary
 
 
 def _pyplot():
@@ -204,9 +256,11 @@ def _md_table(header, rows):
     return "\n".join(lines) + "\n"
 
 
-def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summaries, fr, n_designs, wall):
+def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summaries, fr, n_designs, wall,
+           miss_lines=()):
     L = ["# The quasi-static model against the dynamic one (`python -m hydrojax.reports.fidelity`)", "",
-         f"Command: `python -m hydrojax.reports.fidelity --config {args.config} --designs {args.designs}` "
+         f"Command: `python -m hydrojax.reports.fidelity --config {args.config} --designs {args.designs} --of "
+         f"{args.of}` "
          f"({wall:.0f} s wall). Dynamic: the 10 ms model; quasi-static: `hydrojax.models.QUASI_STATIC` "
          f"(docs/model.md section 25), default steps {DT['cycle']:g} s on cycles and {DT['acceleration']:g} s on "
          f"acceleration runs. Both float32, in one process.", "",
@@ -238,7 +292,8 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
             row += [f"{a:,.4g}", f"{b:,.4g}", f"{b - a:+,.3g}"]
         rows.append(row)
     L += [_md_table(["term", "UDDS dynamic", "quasi-static", "diff", "HWFET dynamic", "quasi-static", "diff"], rows)]
-    L += [f"## Agreement over the sweep ({n_designs} valid designs of `{args.config}`, its first {args.designs})", "",
+    L += [f"## Agreement over the sweep ({n_designs} valid designs of `{args.config}`, every "
+          f"{max(args.of // args.designs, 1)}th of its first {args.of})", "",
           _md_table(["cycle step (s)", "designs", "combined MPG: max abs err %", "median abs %", "median (signed) %",
                      "p95 abs %", "within 1 %", "EPA trace verdict identical", "0-60 max abs err %", "0-60 median abs %",
                      "0-60 within 2 %"],
@@ -249,6 +304,7 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
                      for dt, s in summaries]),
           f"Acceleration runs at {accel_dt:g} s in every row. Targets (#16): combined MPG within 1 % for every design "
           "with the median within 0.3 %, the verdict identical for at least 99 %, 0-60 within 2 %.", "",
+          *miss_lines,
           "## Pareto fronts (the config's objectives and constraints)", "",
           f"Dynamic front {fr['dynamic_front']} designs, quasi-static front {fr['quasi_static_front']}, both "
           f"{fr['shared']}. A screen re-runs the quasi-static front and the `k` non-front designs nearest to "
@@ -269,7 +325,9 @@ def main(argv=None) -> int:
 def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.fidelity", description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="sweeps/paper.toml", help="sweep config whose designs are compared")
-    ap.add_argument("--designs", type=int, default=256, help="its first N designs (default 256)")
+    ap.add_argument("--designs", type=int, default=256, help="N of its designs (default 256) ...")
+    ap.add_argument("--of", type=int, default=1024, help="... evenly strided over its first M (default 1024: every "
+                    "engagement mode and layout of sweeps/paper.toml)")
     ap.add_argument("--out", default="reports", help="output folder (default reports)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -278,7 +336,7 @@ def _main(argv) -> int:
     steps, refrow, ref_paper = step_study(paper_design())
     qs_paper = _runs([paper_design()], DT["cycle"], DT["acceleration"], QUASI_STATIC)
     _plot_steps(steps, os.path.join(args.out, "fidelity_step.png"))
-    cfg, _var, designs = sweep_designs(args.config, args.designs)
+    cfg, _var, designs = sweep_designs(args.config, args.designs, args.of)
     print(f"{len(designs)} designs, dynamic ...", flush=True)
     dyn = _runs(designs, None, None)
     summaries = []
@@ -291,15 +349,17 @@ def _main(argv) -> int:
         if dt == DT["cycle"]:
             keep = (qs, mpg_err)
     qs, mpg_err = keep
-    _write_designs(os.path.join(args.out, "fidelity_designs.csv"), _var, dyn, qs)
+    per_design = _write_designs(os.path.join(args.out, "fidelity_designs.csv"), _var, dyn, qs)
+    miss_lines, miss = misses(per_design)
     fr, vd, vq, front_d, front_q = fronts(cfg, dyn, qs)
     _plot_agreement(dyn, qs, mpg_err, vd, vq, front_d, front_q, os.path.join(args.out, "fidelity_agreement.png"))
     wall = time.perf_counter() - t0
     md = report(args, steps, refrow, ref_paper, qs_paper, DT["cycle"], DT["acceleration"], summaries, fr,
-                len(designs), wall)
+                len(designs), wall, miss_lines)
     write_atomic(os.path.join(args.out, "fidelity.md"), md)
     write_atomic(os.path.join(args.out, "fidelity.json"), json.dumps(
-        dict(steps=steps, reference=refrow, agreement=[dict(cycle_dt=dt, **s) for dt, s in summaries], fronts=fr),
+        dict(steps=steps, reference=refrow, agreement=[dict(cycle_dt=dt, **s) for dt, s in summaries], misses=miss,
+             fronts=fr),
         indent=2) + "\n")
     print(f"written {args.out}/fidelity.md ({wall:.0f} s)", flush=True)
     return 0

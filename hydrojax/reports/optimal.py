@@ -332,9 +332,11 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None, 
               f"grid step is {1 / (s.soc_points - 1):.2f}). Each cycle ends with a stop, which the model's fixed "
               "hydraulic-first blend brakes into the accumulator whatever the engine did before; a path that could "
               "end lower would burn less, so what the bound leaves above the start beyond a grid step is oil no "
-              "command sequence could spend. Ending exactly at the start would take the brake split as a control "
-              "(friction braking the surplus away at that stop) and burn the same fuel: `mpg_dp` is that exactly "
-              "charge-sustaining bound, and credits nothing. What the surplus is worth, had the cycle begun with "
+              "command sequence could spend. Braking the surplus away by friction at that stop instead, the same "
+              "commands end exactly at the start on the same fuel: `mpg_dp` is also the bound of exactly "
+              "charge-sustaining operation with friction allowed at the last stop (with the brake split a control "
+              "throughout, docs/model.md section 27's simplification 7, it could be lower still), and credits "
+              "nothing. What the surplus is worth, had the cycle begun with "
               "it (the backward pass's own cost-to-go, `optimal.surplus_credit`): "
               f"{1000 * u['dp_surplus_kg']:.1f} g ({100 * u['dp_surplus_kg'] / u['fuel_kg_dp']:.2f} % of the "
               f"bound's fuel, UDDS) and {1000 * h['dp_surplus_kg']:.1f} g "
@@ -430,9 +432,13 @@ def report(paper, conv_rows, df, varied, timing, n_designs, wall, recheck=None, 
                      f"{int(more.sum())} | {smallest} | {int(behind.sum())} | {int((behind & (ratio < 0)).sum())} | "
                      f"{lag_txt} |")
         if below.any():
+            credited = (df[f"{c}.mpg_dp_credited"].to_numpy(float) / df[f"{c}.mpg_raw"].to_numpy(float) - 1.0)[below]
             notes.append(f"{c.upper()}: {int(below.sum())} design(s) with mpg_dp below mpg_raw, by at most "
                          f"{-100 * np.min(ratio[below]):.2f} %, inside the bound's own grid and step error (its "
-                         f"soc_points and substeps rows above move it by up to half a per cent).")
+                         f"soc_points and substeps rows above move it by up to half a per cent). With the end's "
+                         f"surplus credited on both sides (`mpg_dp_credited`, as `mpg_raw` credits the heuristic's) "
+                         f"they lie {100 * np.nanmin(credited):+.2f} % to {100 * np.nanmax(credited):+.2f} % from "
+                         "their heuristic.")
     lines += [""] + notes if notes else []
     if recheck:
         labels = ["defaults"] + [label for label, _ in RECHECK]
