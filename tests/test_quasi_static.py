@@ -84,13 +84,14 @@ def test_agrees_with_the_dynamic_model_on_excerpts(designs, udds400):
 
 
 def test_the_fidelity_sample_spans_every_engagement_mode_and_layout():
-    # sweeps/paper.toml orders its LHS fastest: its first designs hold one engagement mode and one layout, so the
-    # fidelity report strides over the sweep instead
+    # sweeps/paper.toml orders its LHS fastest: its first designs hold one engagement mode and one layout (and every
+    # 16th design 8 continuous points), so the fidelity report draws its designs at random from the sweep instead
     from hydrojax.reports.fidelity import sweep_designs
-    _, first, _ = sweep_designs("sweeps/paper.toml", 8)
-    _, strided, designs = sweep_designs("sweeps/paper.toml", 8, of=1024)
+    _, first, _ = sweep_designs("sweeps/paper.toml", 64)
+    _, drawn, designs = sweep_designs("sweeps/paper.toml", 64, of=1024)
     assert {(v["allocation.engagement"], v["layout"]) for v in first} == {(0, "4WD")}
-    assert len({(v["allocation.engagement"], v["layout"]) for v in strided}) == 8 and len(designs) == 8
+    assert len({(v["allocation.engagement"], v["layout"]) for v in drawn}) == 8 and len(designs) == 64
+    assert len({v["pump.displacement"] for v in drawn}) >= 48                   # mostly distinct continuous points
 
 
 def test_the_fidelity_misses_split_trace_excursions_from_the_rest():

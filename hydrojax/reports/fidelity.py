@@ -3,7 +3,7 @@
 Usage: ``python -m hydrojax.reports.fidelity [--config sweeps/paper.toml] [--designs 256] [--of 1024] [--out
 reports]``. Everything is simulated here, both models in one process: the paper truck at every step size (MPG and
 0-60 against the 10 ms dynamic model, ``fidelity_step.png``), the audit terms of both on each cycle (which mechanism
-moves the answer), and ``--designs`` designs of the sweep config strided evenly over its first ``--of`` (its LHS
+moves the answer), and ``--designs`` designs of the sweep config drawn at random from its first ``--of`` (its LHS
 around the paper design, every engagement mode and layout): combined-label MPG, the EPA trace verdict and 0-60 per
 design, where the misses come from, and the two Pareto fronts of the config's objectives. Per design:
 ``fidelity_designs.csv``.
@@ -77,12 +77,15 @@ def step_study(design):
     return rows, refrow, ref
 
 
-def sweep_designs(config, n, of=None):
+def sweep_designs(config, n, of=None, seed=0):
     """(config, variations, designs): the first ``n`` designs of a sweep config that pass its rules; with ``of``,
-    every ``of // n``-th of its first ``of`` instead (a sweep orders its continuous sample fastest, then its choices
-    and grid, so the first ``n`` alone can hold one engagement mode only)."""
+    ``n`` drawn at random (``seed``, without replacement, in sweep order) from its first ``of`` instead. A sweep
+    orders its continuous sample fastest, then its choices and grid, so its first ``n`` can hold one engagement mode
+    only, and every ``of / n``-th design repeats a few continuous points in every mode."""
     cfg = load_config(config)
-    var = variations(cfg, 0, n if of is None else of)[::1 if of is None else max(of // n, 1)][:n]
+    var = variations(cfg, 0, n if of is None else of)
+    if of is not None and of > n:
+        var = [var[i] for i in np.sort(np.random.default_rng(seed).choice(len(var), n, replace=False))]
     designs = [build_design(cfg, v) for v in var]
     ok = [j for j, m in enumerate(check_rules(designs)) if not m]
     return cfg, [var[j] for j in ok], [designs[j] for j in ok]
@@ -187,11 +190,11 @@ def misses(df, limit_pct=1.0):
             for c in ("udds", "hwfet"):
                 cells.append(f"{r[f'{c}.{key}.dynamic']:.0f} / {r[f'{c}.{key}.quasi_static']:.0f}")
         rows.append(cells)
-    lines = [f"**Where the misses come from.** {summary['beyond']} designs lie beyond {limit_pct:g} % (row = the "
+    lines = [f"**Where the misses come from.** {summary['beyond']} design(s) lie beyond {limit_pct:g} % (row = the "
              "row of `fidelity_designs.csv`; each pair dynamic / quasi-static):", "",
              _md_table(["row", "layout", "engagement", "combined %", "UDDS %", "HWFET %", "UDDS s excused",
                         "HWFET s excused", "UDDS starts", "HWFET starts"], rows),
-             f"{summary['beyond_behind']} of them fall behind the trace (at full pedal, which EPA excuses) in at "
+             f"{summary['beyond_behind']} of them fall(s) behind the trace (at full pedal, which EPA excuses) in at "
              "least one model on at least one cycle: there the quasi-static model's deadbeat driver and the "
              "dynamic model's PI driver drive different speed histories below the trace (docs/model.md section "
              "25). "
@@ -292,8 +295,8 @@ def report(args, steps, refrow, ref_paper, qs_paper, cycle_dt, accel_dt, summari
             row += [f"{a:,.4g}", f"{b:,.4g}", f"{b - a:+,.3g}"]
         rows.append(row)
     L += [_md_table(["term", "UDDS dynamic", "quasi-static", "diff", "HWFET dynamic", "quasi-static", "diff"], rows)]
-    L += [f"## Agreement over the sweep ({n_designs} valid designs of `{args.config}`, every "
-          f"{max(args.of // args.designs, 1)}th of its first {args.of})", "",
+    L += [f"## Agreement over the sweep ({n_designs} valid designs of `{args.config}`, drawn at random from its "
+          f"first {args.of}, seed 0)", "",
           _md_table(["cycle step (s)", "designs", "combined MPG: max abs err %", "median abs %", "median (signed) %",
                      "p95 abs %", "within 1 %", "EPA trace verdict identical", "0-60 max abs err %", "0-60 median abs %",
                      "0-60 within 2 %"],
@@ -326,8 +329,8 @@ def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m hydrojax.reports.fidelity", description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="sweeps/paper.toml", help="sweep config whose designs are compared")
     ap.add_argument("--designs", type=int, default=256, help="N of its designs (default 256) ...")
-    ap.add_argument("--of", type=int, default=1024, help="... evenly strided over its first M (default 1024: every "
-                    "engagement mode and layout of sweeps/paper.toml)")
+    ap.add_argument("--of", type=int, default=1024, help="... drawn at random (seed 0) from its first M (default "
+                    "1024: every engagement mode and layout of sweeps/paper.toml)")
     ap.add_argument("--out", default="reports", help="output folder (default reports)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
