@@ -395,8 +395,9 @@ def _dp_section(sw: _Sweep, dp: _Sweep):
     lines = ["## The DP bound: what a better engine controller could still win", "",
              "With `scenarios.optimal = true` every design also gets its DP fuel bound on each cycle "
              "(`hydrojax.optimal`, docs/model.md section 27): the least fuel any engine on/off and power sequence "
-             "burns with that hardware on the quasi-static model, following the trace and ending with the "
-             "accumulator's start oil. The control gap `mpg_dp / mpg_raw - 1` is what the SOC thermostat leaves "
+             "burns with that hardware on the quasi-static model, following the trace and ending with at least the "
+             "accumulator's start oil (a surplus the cycle's last stop forces is not credited: `dp_surplus_kg`, "
+             "`mpg_dp_credited`). The control gap `mpg_dp / mpg_raw - 1` is what the SOC thermostat leaves "
              "on the table. In a dynamic or screen sweep `mpg_raw` comes from the dynamic model and `mpg_dp` from "
              "the quasi-static one (their agreement: reports/fidelity.md). The gap is left out (NaN) where the "
              "heuristic run drove less than 98 % of the trace's distance (`optimal.GAP_MIN_DISTANCE`): it fell "
