@@ -3,10 +3,12 @@ program per scenario shape, and it agrees with the dynamic model on excerpts (th
 """
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from hydrojax.design import paper_design
 from hydrojax.models import QUASI_STATIC
+from hydrojax.reports.fidelity import misses, sweep_designs
 from hydrojax.scenarios import acceleration, drive_cycle, sine_with_dwell
 from hydrojax.simulate import TRACE_COUNT, simulate
 from hydrojax.units import MPH
@@ -84,9 +86,8 @@ def test_agrees_with_the_dynamic_model_on_excerpts(designs, udds400):
 
 
 def test_the_fidelity_sample_spans_every_engagement_mode_and_layout():
-    # sweeps/paper.toml orders its LHS fastest: its first designs hold one engagement mode and one layout (and every
-    # 16th design 8 continuous points), so the fidelity report draws its designs at random from the sweep instead
-    from hydrojax.reports.fidelity import sweep_designs
+    # sweeps/paper.toml orders its LHS fastest: its first designs hold one engagement mode and one layout (and a
+    # stride repeats a few continuous points in every mode), so the fidelity report draws its designs at random
     _, first, _ = sweep_designs("sweeps/paper.toml", 64)
     _, drawn, designs = sweep_designs("sweeps/paper.toml", 64, of=1024)
     assert {(v["allocation.engagement"], v["layout"]) for v in first} == {(0, "4WD")}
@@ -95,8 +96,6 @@ def test_the_fidelity_sample_spans_every_engagement_mode_and_layout():
 
 
 def test_the_fidelity_misses_split_trace_excursions_from_the_rest():
-    import pandas as pd
-    from hydrojax.reports.fidelity import misses
     cols = {f"{c}.{k}.{m}": [0.0] * 4 for c in ("udds", "hwfet") for k in ("trace_s_excused", "engine_starts")
             for m in ("dynamic", "quasi_static")}
     df = pd.DataFrame(cols).assign(**{f"{c}.mpg_label.{m}": 10.0 for c in ("udds", "hwfet")
@@ -110,4 +109,4 @@ def test_the_fidelity_misses_split_trace_excursions_from_the_rest():
     assert s["followed_max_abs_pct"] == pytest.approx(2.0) and s["followed_within"] == pytest.approx(2 / 3)
     table = [line for line in "\n".join(lines).splitlines() if line.startswith(("| 2 ", "| 0 "))]
     assert [t.split(" | ")[0] for t in table] == ["| 2", "| 0"]               # the largest miss first
-    assert "The other 1 start their engines a different number of times" in " ".join(lines)
+    assert "The other 1 starts its engine a different number of times" in " ".join(lines)

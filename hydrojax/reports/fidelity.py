@@ -194,11 +194,13 @@ def misses(df, limit_pct=1.0):
              "row of `fidelity_designs.csv`; each pair dynamic / quasi-static):", "",
              _md_table(["row", "layout", "engagement", "combined %", "UDDS %", "HWFET %", "UDDS s excused",
                         "HWFET s excused", "UDDS starts", "HWFET starts"], rows),
-             f"{summary['beyond_behind']} of them fall(s) behind the trace (at full pedal, which EPA excuses) in at "
+             f"{summary['beyond_behind']} of them {'falls' if summary['beyond_behind'] == 1 else 'fall'} behind "
+             "the trace (at full pedal, which EPA excuses) in at "
              "least one model on at least one cycle: there the quasi-static model's deadbeat driver and the "
              "dynamic model's PI driver drive different speed histories below the trace (docs/model.md section "
              "25). "
-             + (f"The other {int(rest.sum())} start their engines a different number of times in the two models "
+             + (f"The other {int(rest.sum())} {'starts its engine' if rest.sum() == 1 else 'start their engines'} "
+                "a different number of times in the two models "
                 "(the SOC thermostat's switching located at step ends, docs/model.md section 25). "
                 if rest.any() and np.all(starts_differ[rest]) else
                 f"The other {int(rest.sum())}: not explained here. " if rest.any() else "")
