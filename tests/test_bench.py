@@ -19,6 +19,7 @@ def test_bench_tiny(tmp_path, capsys):
     assert [r["batch"] for r in records] == [1, 2]
     for r in records:
         assert tuple(r) == bench.KEYS
+        assert r["measured"] == records[0]["measured"] and r["measured"].endswith(" UTC")   # one run, one sitting
         assert r["executor"] == "local" and r["cycle"] == "udds" and r["fidelity"] == "dynamic"
         assert r["device"].startswith(("cpu x", "gpu x", "tpu x"))
         assert r["dt_s"] == bench.sim.DEFAULT_DT
@@ -37,6 +38,7 @@ def test_bench_tiny(tmp_path, capsys):
                        "--fidelity", "dynamic", "--fastsim-runs", "0"]) == 0
     again = json.loads((out / "bench.json").read_text())
     assert [r["batch"] for r in again] == [1, 2] and again[0] == records[0]
+    assert again[1]["measured"] >= records[1]["measured"]                   # the replaced row: this run's stamp
     assert sorted(p.name for p in out.iterdir()) == ["bench.json", "bench.md"]
 
     # the quasi-static model's records sit beside the dynamic ones (their own key), at its step, in the side-by-side

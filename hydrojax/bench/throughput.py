@@ -66,11 +66,11 @@ __all__ = ["KEYS", "EXECUTOR_KEYS", "main", "run_batch", "run_executors", "step_
            "make_designs"]
 
 KEYS = ("executor", "fidelity", "device", "cycle", "batch", "dt_s", "design_s_per_s", "ns_per_design_step", "compile_s",
-        "peak_rss_mb", "flops_per_step", "gflops")
+        "peak_rss_mb", "flops_per_step", "gflops", "measured")
 EXECUTOR_KEYS = ("bench", "executor", "device", "cycle", "batch", "dt_s", "designs", "tasks", "workers",
                  "devices_per_worker", "per_device_batch", "wall_s", "design_s_per_s", "designs_per_s",
                  "ns_per_design_step", "compile_s", "task_s", "per_task_overhead_ms", "task_round_trip_ms",
-                 "peak_rss_mb", "load_before")
+                 "peak_rss_mb", "load_before", "measured")
 DEFAULT_BATCHES = "1,16,64,256,1024,4096"
 SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f")
 DTYPE = jnp.float32          # simulate's default; the records carry no dtype
@@ -348,7 +348,9 @@ def report(records: list[dict], run: dict) -> str:
         "earlier peaks); `flops_per_step` XLA `cost_analysis()` flops of the vmapped `truck.step` compiled for the "
         "whole batch, per design (XLA counts a while/scan body once, so the whole `simulate` program's own count is "
         "one step plus prologue, not the run; the scan's per-step bookkeeping is left out); "
-        "`gflops` = flops_per_step / ns_per_design_step.", "",
+        "`gflops` = flops_per_step / ns_per_design_step; `measured` the start of the bench run that wrote the row "
+        "(UTC; `-`: written before the key existed). `--append` keeps the rows of earlier runs: compare rows of one "
+        "`measured` only, as ratios (a machine's speed varies between sittings).", "",
         "## Where the time goes", "",
     ]
     bd = run.get("breakdown")
@@ -558,7 +560,7 @@ def executors_section(records: list[dict]) -> str:
     """The executor comparison as markdown, from its records alone (so ``--only dask`` can splice it in)."""
     cols = ("executor", "device", "cycle", "designs", "batch", "tasks", "workers", "devices_per_worker",
             "per_device_batch", "wall_s", "design_s_per_s", "designs_per_s", "compile_s", "task_s",
-            "per_task_overhead_ms", "task_round_trip_ms", "peak_rss_mb", "load_before")
+            "per_task_overhead_ms", "task_round_trip_ms", "peak_rss_mb", "load_before", "measured")
     lines = [EXECUTOR_SECTION, "",
              "Regenerate with `python -m hydrojax.bench --only dask` (merged into the files; the sweep's own task "
              "function, `hydrojax.sweep.runner.task_rows`, float32; `batch` = the sweep's chunk).", "",
@@ -712,6 +714,12 @@ def _main(argv) -> int:
     ap.add_argument("--sweep-repeats", type=int, default=2, help="timed runs of each executor, best kept (default 2)")
     args = ap.parse_args(argv)
     command = "python -m hydrojax.bench " + " ".join(sys.argv[1:] if argv is None else argv)
+    # every record of this run carries its start (a sitting): --append keeps older rows, which only compare as
+    # ratios with rows of their own sitting (machines and sittings differ 2-3x)
+    sitting = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+
+    def stamped(records):
+        return [dict(r, measured=sitting) for r in records]
     json_path, md_path = os.path.join(args.out_dir, "bench.json"), os.path.join(args.out_dir, "bench.md")
     old = _read_records(json_path)       # before anything is timed: the files it may overwrite, the cycle
     check_file(md_path, TITLE, EXECUTOR_SECTION)
@@ -728,7 +736,7 @@ def _main(argv) -> int:
     exec_args = dict(cycle=args.cycle, duration=args.duration, dt=args.dt, designs=args.sweep_designs,
                      chunk=args.sweep_chunk, workers=args.workers, repeats=args.sweep_repeats)
     if args.only == "dask":
-        new = run_executors(**exec_args)
+        new = stamped(run_executors(**exec_args))
         records = merge(old, new)
         _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
         md = ""
@@ -775,6 +783,7 @@ def _main(argv) -> int:
         for what, ns, nd in run["breakdown"]:
             print(f"    {what}: {ns:.1f} ns/design-step on {nd} device(s)", flush=True)
 
+    new = stamped(new)
     records = merge(old, new) if args.append else new
     _write_atomic(json_path, json.dumps(records, indent=2) + "\n")
     _write_atomic(md_path, report(records, run))
