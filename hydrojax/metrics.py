@@ -40,6 +40,10 @@ TRACE_WINDOW_S = 1.0
 TRACE_MAX_EXCURSION_S = 2.0
 FULL_POWER_PEDAL = 0.999        # logged pedal at or above this is "maximum available power" (pedal in [-1, 1])
 _DURATION_EPS_S = 1e-9          # an excursion of n steps lasts n*dt; "< 2 s" is n*dt < 2 s - this
+_TIME_EPS_S = 1e-9              # a trace sample exactly +-1 s away is inside the window despite float rounding
+_ENERGY_FLOOR_J = 1.0           # an audit term's scale floor: 1 J, far below any run's terms (a zero-length run)
+_PUMP_ENERGY_FLOOR_J = 1e-9     # the pump's input energy where it never ran (its efficiency then defaults)
+_FUEL_FLOOR_KG = 1e-12          # a run's fuel floor in the engine audit's ratio (the where keeps fuel > 0 anyway)
 
 FLAGS = {"nan_inf": 1, "out_of_bounds": 2, "not_followed": 4, "target_not_reached": 8}
 
@@ -117,7 +121,7 @@ def trace_tolerance_band(time_s, speed_mps, tol_mps=2.0 * MPH, window_s=1.0):
     v = np.asarray(speed_mps, np.float64)
     lo, hi = np.empty_like(v), np.empty_like(v)
     for i, ti in enumerate(t):
-        sel = (t >= ti - window_s - 1e-9) & (t <= ti + window_s + 1e-9)
+        sel = (t >= ti - window_s - _TIME_EPS_S) & (t <= ti + window_s + _TIME_EPS_S)
         lo[i], hi[i] = v[sel].min() - tol_mps, v[sel].max() + tol_mps
     return lo, hi
 
@@ -253,7 +257,7 @@ def corrected_fuel(fuel, d_available, lhv, eta_engine, pump_out, pump_loss):
     vessels) bought back at the engine's efficiency ``eta_engine`` times the run's average pump efficiency (0.9 if
     the pump never ran)."""
     pump_in = pump_out + pump_loss
-    eta_pump = np.where(pump_in > 0.0, pump_out / np.maximum(pump_in, 1e-9), 0.9)
+    eta_pump = np.where(pump_in > 0.0, pump_out / np.maximum(pump_in, _PUMP_ENERGY_FLOOR_J), 0.9)
     return fuel - d_available / (lhv * np.clip(eta_engine * eta_pump, 0.05, 1.0))
 
 
@@ -278,7 +282,7 @@ def _energy_metrics(r, label: str, n: int) -> dict:
     losses = sum(t[k] for k in AUDIT_LOSSES)
     d_stored = r.stored_end - r.stored_start
     residual = fuel_energy - d_stored - losses
-    scale = np.maximum(fuel_energy, np.maximum(losses, 1.0))
+    scale = np.maximum(fuel_energy, np.maximum(losses, _ENERGY_FLOOR_J))
     m = {
         "mpg_raw": mpg_cs, "mpg_raw_uncorrected": mpg_unc, "mpg_label": mpg_label, "fuel_kg": fuel,
         "fuel_kg_corrected": fuel_cs, "distance_m": dist, "soc_start": r.soc_start, "soc_end": r.soc_end,
@@ -288,8 +292,8 @@ def _energy_metrics(r, label: str, n: int) -> dict:
         "brake_kj": t["brake"] / 1e3, "fuel_energy_kj": fuel_energy / 1e3,
         "audit_residual_pct": 100.0 * residual / scale, "audit_mismatch_pct": 100.0 * t["mismatch"] / scale,
         "engine_audit_residual_pct": np.where(fuel > 0.0, 100.0 * (fuel - t["fuel_map"] - t["start_fuel"])
-                                              / np.maximum(fuel, 1e-12), 0.0),
-        "audit_residual_powertrain_pct": 100.0 * residual / np.maximum(t["crank_work"] + t["regen"], 1.0),
+                                              / np.maximum(fuel, _FUEL_FLOOR_KG), 0.0),
+        "audit_residual_powertrain_pct": 100.0 * residual / np.maximum(t["crank_work"] + t["regen"], _ENERGY_FLOOR_J),
     }
     for k in AUDIT_LOSSES + PM_LOSS_PARTS + ("regen", "mismatch", "pump_out", "crank_work"):
         m[f"audit_{k}_kj"] = t[k] / 1e3
