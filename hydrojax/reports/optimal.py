@@ -55,12 +55,14 @@ def _heuristic(designs, cycles):
 
 
 def paper_rows():
-    """The paper design on each cycle: the bound (with its replay), the heuristic, the conventional truck."""
+    """The paper design on each cycle: the bound (with its replay), the heuristic, the conventional truck. Returns
+    ``(rows, commands)``: ``commands`` the bound's engine power per stage and cycle, for :func:`replay_terms`."""
     p = paper_design()
     heur = _heuristic([p], CYCLES)
-    rows = {}
+    rows, commands = {}, {}
     for c in CYCLES:
-        dp = op.bound(drive_cycle(c), [p])
+        dp = op.bound(drive_cycle(c), [p], keep_path=True)
+        commands[c] = np.asarray(dp["tables"].power)[0][np.asarray(dp["path"].control)[0]]
         conv, _ = simulate(drive_cycle(c), [conventional_design()], dt=0.01)
         h = heur[c]
         rows[c] = dict(
@@ -77,7 +79,7 @@ def paper_rows():
         for gap, mpg in (("control_gap", "mpg_dp"), ("control_gap_credited", "mpg_dp_credited")):
             rows[c][gap] = float(op.control_gap(rows[c][mpg], rows[c]["mpg_raw"], h["distance_m"][0],
                                                 op.trace_distance(drive_cycle(c))))
-    return {c: {k: float(v) for k, v in r.items()} for c, r in rows.items()}
+    return {c: {k: float(v) for k, v in r.items()} for c, r in rows.items()}, commands
 
 
 # what the DP's reduced transition leaves out, removed from the replayed model one term after another (cumulative)
@@ -92,22 +94,21 @@ def _without_terms(d):
     return [d, a, b, b.replace(engine=b.engine.replace(tau_ref=0.01))]
 
 
-def replay_terms():
-    """The paper design's DP commands on each cycle replayed in the quasi-static model with the terms of
-    :data:`REPLAY_TERMS` removed one after another: the replay's end oil fraction against the DP's, and its MPG
-    (charge-sustaining corrected) against the bound's, plain and with its surplus credited."""
-    p = paper_design()
+def replay_terms(paper, commands):
+    """The paper design's DP commands on each cycle (:func:`paper_rows`' ``commands``, its ``paper`` rows the bound's
+    figures) replayed in the quasi-static model with the terms of :data:`REPLAY_TERMS` removed one after another: the
+    replay's end oil fraction against the DP's, and its MPG (charge-sustaining corrected) against the bound's, plain
+    and with its surplus credited."""
+    variants = _without_terms(paper_design())
     rows = []
     for c in CYCLES:
-        dp = op.bound(drive_cycle(c), [p], keep_path=True, replay=False)
-        power = np.asarray(dp["tables"].power)[0][np.asarray(dp["path"].control)[0]]
-        variants = _without_terms(p)
-        r = op.replay(drive_cycle(c), variants, np.repeat(power[None], len(variants), axis=0))
-        y_dp = float(dp["soc_error_dp"][0])
+        r = op.replay(drive_cycle(c), variants, np.repeat(commands[c][None], len(variants), axis=0))
+        b = paper[c]
         for k, label in enumerate(REPLAY_TERMS):
-            rows.append(dict(cycle=c, variant=label, y_end_minus_dp=float(r["soc_error_dp_replay"][k]) - y_dp,
-                             vs_bound=float(r["mpg_dp_replay"][k] / dp["mpg_dp"][0] - 1.0),
-                             vs_credited=float(r["mpg_dp_replay"][k] / dp["mpg_dp_credited"][0] - 1.0),
+            rows.append(dict(cycle=c, variant=label,
+                             y_end_minus_dp=float(r["soc_error_dp_replay"][k]) - b["soc_error_dp"],
+                             vs_bound=float(r["mpg_dp_replay"][k] / b["mpg_dp"] - 1.0),
+                             vs_credited=float(r["mpg_dp_replay"][k] / b["mpg_dp_credited"] - 1.0),
                              lag_mps=float(r["lag_dp_replay_mps"][k])))
     return rows
 
@@ -541,13 +542,13 @@ def _main(argv) -> int:
         df = _gap_table(var, heur, dp)
         write_atomic(data_csv, df.to_csv(index=False))                 # the costly part kept before rendering
         print("the paper design ...", flush=True)
-        paper = paper_rows()
+        paper, commands = paper_rows()
         print("convergence ...", flush=True)
         conv = convergence_rows()
         print("the designs below their heuristic, on finer grids ...", flush=True)
         recheck = recheck_rows(df, designs)
         print("the replay, term by term ...", flush=True)
-        terms = replay_terms()
+        terms = replay_terms(paper, commands)
         data = dict(paper=paper, convergence=conv, recheck=recheck, replay_terms=terms, timing=timing,
                     varied=cfg.varied, wall_s=time.perf_counter() - t0)
         write_atomic(data_json, json.dumps(data, indent=2) + "\n")

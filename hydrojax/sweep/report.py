@@ -684,12 +684,17 @@ def render_md(sw: _Sweep, figures: list[str], extra=()) -> str:
 
 
 
+def _dp_sweep(results: pd.DataFrame, config: dict):
+    """The sweep ranked on its DP bounds (:func:`dp_config`; scenarios.optimal), or ``None``."""
+    dp_cfg = dp_config(config, results.columns)
+    return None if dp_cfg is None else _Sweep(results, dp_cfg, None)
+
+
 def write_page(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> str:
     """Write ``report.html`` alone (as :func:`write_report` does; ``show --front`` re-writes it to link the front's
     histories once drawn)."""
-    dp_cfg = dp_config(config, results.columns)
     return write_html(out_dir, _Sweep(results, config, pareto_mask), indices, config.get("sensitivity"),
-                      None if dp_cfg is None else _Sweep(results, dp_cfg, None))
+                      _dp_sweep(results, config))
 
 
 def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None, indices=None) -> list[str]:
@@ -704,10 +709,9 @@ def write_report(out_dir, results: pd.DataFrame, config: dict, pareto_mask=None,
     figures = [_pareto_figure(out_dir, sw)]
     if sw.varied:
         figures.append(_effects_figure(out_dir, sw))
-    extra, dp = [], None
-    dp_cfg = dp_config(config, results.columns)
-    if dp_cfg is not None:                                      # scenarios.optimal: the DP bound's front and gap
-        dp = _Sweep(results, dp_cfg, None)
+    extra = []
+    dp = _dp_sweep(results, config)
+    if dp is not None:                                          # scenarios.optimal: the DP bound's front and gap
         figures.append(_pareto_figure(out_dir, dp, "pareto_dp.png", " (DP bound)"))
         if _gap_columns(sw):
             figures.append(_control_gap_figure(out_dir, sw))
