@@ -148,12 +148,27 @@ def _zeros_like_struct(struct):
     return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), struct)
 
 
-def _batched_like(tree, ref):
+def _batched_like(tree, ref, tangents_from=None):
     """``tree`` unchanged, each leaf made to depend on ``ref``. Under ``vmap`` a scan carry that enters unbatched
     and leaves the body batched makes JAX batch the body again, once per such round and nested scans multiplying
-    (four traces of the step where one does); carries that start batched, as ``ref`` is, are traced once."""
+    (four traces of the step where one does); carries that start batched, as ``ref`` is, are traced once.
+
+    With ``tangents_from`` (the per-design constants, for a run that is differentiated) each floating leaf also
+    depends on every floating leaf of it, in the branch the select never takes: under ``grad`` a carry whose
+    tangent enters zero and leaves non-zero makes JAX differentiate the body again in the same way (the smoke
+    tuning's gradient: 11.7 s of tracing -> 7.8 s, bitwise the same gradient). Values and gradients are
+    unchanged: the taken branch is the leaf itself, and XLA folds the select away."""
     flag = jnp.any(jnp.isnan(ref)) | True                       # a scalar, whatever ref's shape
-    return jax.tree_util.tree_map(lambda a: jnp.where(flag, a, a), tree)
+    if tangents_from is None:
+        return jax.tree_util.tree_map(lambda a: jnp.where(flag, a, a), tree)
+    floats = [x for x in jax.tree_util.tree_leaves(tangents_from) if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+    tie = 0.0 * sum(lax.reduce(x, jnp.zeros((), x.dtype), lax.add, tuple(range(jnp.ndim(x)))) for x in floats)
+
+    def tied(a):
+        if not jnp.issubdtype(a.dtype, jnp.inexact):
+            return jnp.where(flag, a, a)
+        return jnp.where(flag, a, a + tie.astype(a.dtype))
+    return jax.tree_util.tree_map(tied, tree)
 
 
 _STEP_SHAPES = {}
@@ -168,7 +183,8 @@ def _step_shapes(model: Model, pp, s, x, dt, groups):
     return _STEP_SHAPES[key]
 
 
-def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_blocks, checkpoint, n_active=None):
+def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_blocks, checkpoint, n_active=None,
+          differentiable=False):
     """The nested scan: ``((end state, totals, monitors), logs at each block's end)``. With ``n_active`` (a traced
     count, the same for every design) only the first ``n_active`` of the ``n_blocks`` blocks run: the rest are
     skipped by a ``lax.cond`` on the unbatched block index (no work; zero logs), so runs of any length up to
@@ -176,8 +192,9 @@ def _scan(model: Model, pp, s0, inputs, monitors, groups, *, dt, block_steps, n_
     mons0, monitor_step = monitors
     en_struct, log_struct = _step_shapes(model, pp, s0, jax.eval_shape(inputs, jnp.int32(0)), dt, groups)
     ref = jax.tree_util.tree_leaves(s0)[0]
-    zeros = lambda struct: _batched_like(_zeros_like_struct(struct), ref)
-    s0, mons0 = _batched_like((s0, mons0), ref)
+    tangents_from = pp if differentiable else None
+    zeros = lambda struct: _batched_like(_zeros_like_struct(struct), ref, tangents_from)
+    s0, mons0 = _batched_like((s0, mons0), ref, tangents_from)
 
     def inner(carry, _):
         s, k, sums, mons, _log = carry
@@ -213,9 +230,10 @@ def at_test_load(design, scenario: Scenario):
 
 
 def _run_one(model: Model, design, scen: Scenario, *, dt, block_steps, n_blocks, dtype, checkpoint=False,
-             sizes=None):
+             sizes=None, differentiable=False):
     """One design's run of ``scen`` (its per-design leaves scalars): ``(Trajectory, logs)``; ``sizes``: the
-    :class:`RunSizes` of a padded scenario (:func:`_padded`), None for one run at its own shape."""
+    :class:`RunSizes` of a padded scenario (:func:`_padded`), None for one run at its own shape;
+    ``differentiable``: a run that is differentiated w.r.t. its design (:func:`_batched_like`)."""
     groups = scen.groups
     design = at_test_load(design, scen)
     pp = model.prepare(design, groups)
@@ -227,7 +245,8 @@ def _run_one(model: Model, design, scen: Scenario, *, dt, block_steps, n_blocks,
                          None if sizes is None else sizes.trace)
     (s_end, totals, (mon, man)), logs = _scan(model, pp, s0, step_inputs(scen, design, dt, dtype, sizes), monitors,
                                               groups, dt=dt, block_steps=block_steps, n_blocks=n_blocks,
-                                              checkpoint=checkpoint, n_active=None if sizes is None else sizes.blocks)
+                                              checkpoint=checkpoint, n_active=None if sizes is None else sizes.blocks,
+                                              differentiable=differentiable)
     stored_end = model.stored_energy(pp, s_end, groups)
     end = model.summary(pp, s_end)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((s_end, totals))]))
@@ -374,7 +393,7 @@ def trajectory(scenario: Scenario, design, dt: float = DEFAULT_DT, log_every: fl
     model = model or model_of(design)
     block_steps, n_blocks = step_count(scenario, dt, log_every)
     return _run_one(model, cast_floats(design, dtype), _scenario_leaves(scenario, dtype), dt=dt,
-                    block_steps=block_steps, n_blocks=n_blocks, dtype=dtype, checkpoint=checkpoint)
+                    block_steps=block_steps, n_blocks=n_blocks, dtype=dtype, checkpoint=checkpoint, differentiable=True)
 
 
 def simulate(scenario: Scenario, designs, dt: float = DEFAULT_DT, log_every: float | None = None,

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
+from hydrojax.devices import CPU_FLAGS
 from hydrojax.simulate import TRACE_COUNT
 from hydrojax.io.cycles import CycleError
 from hydrojax.design import resolve
@@ -232,11 +233,13 @@ def test_paper_designs_built_in_either_precision_stack_together():
 
 @pytest.mark.slow
 def test_the_suites_xla_codegen_gives_the_default_codegens_results(paper):
-    """tests/conftest.py compiles with XLA's loop emitters (half the compile time); users run XLA's defaults. The
-    same 60 s of UDDS in a process on the defaults agrees with this process to float32 rounding: rtol 1e-4 (the
-    largest difference measured, 4e-4, is on the audit residual, compared here against the scale of its terms; the
-    residuals, in %, to 1e-3 points)."""
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "fusion_emitters" not in f)
+    """tests/conftest.py compiles with XLA's loop emitters (half the compile time), and ``use_host_devices`` sets
+    :data:`hydrojax.devices.CPU_FLAGS` (YNNPACK reductions off); a library user who calls neither runs XLA's
+    defaults. The same 60 s of UDDS in a process on the defaults agrees with this process to float32 rounding: rtol
+    1e-4 (the largest difference measured, 4e-4, is on the audit residual, compared here against the scale of its
+    terms; the residuals, in %, to 1e-3 points)."""
+    ours = ("fusion_emitters",) + tuple(CPU_FLAGS)
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if not any(k in f for k in ours))
     code = ("import json, hydrojax as hj\n"
             "m, _ = hj.simulate(hj.drive_cycle('udds', duration_s=60), [hj.paper_design()])\n"
             "print(json.dumps({k: float(v[0]) for k, v in m.items()}))")

@@ -216,8 +216,10 @@ def max_power(p: EngineParams, t_pump_max, omega_max):
     return jnp.maximum(jnp.max(g), jnp.where(cap <= p.omega_idle, g_cap, 0.0))
 
 
-def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max):
-    """``(omega_des rad/s, torque_des N m, power W, fuel_rate kg/s)`` for a commanded brake power (W).
+def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max, power_max=None):
+    """``(omega_des rad/s, torque_des N m, power W, fuel_rate kg/s)`` for a commanded brake power (W);
+    ``power_max``: :func:`max_power` at these limits where the caller has it already (XLA does not merge the two:
+    at batch 512 they cost 60 us of a 450 us truck step each).
 
     The min-BSFC point where feasible; else the least-fuel feasible point (line speed clipped to
     ``[P/t_pump_max, min(omega_max, WOT end)]``, exact for iso-power-unimodal fuel and unimodal WOT power); where the
@@ -226,7 +228,7 @@ def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max):
     """
     tp = jnp.maximum(t_pump_max, 0.0)
     cap = _speed_cap(p, omega_max)
-    power = jnp.clip(power_cmd, 0.0, max_power(p, tp, omega_max))
+    power = jnp.clip(power_cmd, 0.0, max_power(p, tp, omega_max) if power_max is None else power_max)
     omega_line = interp(p.line_speed, power)
     omega_lo = jnp.maximum(power / jnp.maximum(tp, _TINY_TORQUE), p.omega_idle)   # idle: the line already is
     omega = jnp.minimum(jnp.maximum(omega_line, omega_lo), cap)                    # (kept if idle is swept)

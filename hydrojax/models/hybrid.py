@@ -510,7 +510,7 @@ def engine_and_pump(pp: HybridPrepared, s: TruckState, u: TruckInputs, nodes: No
     crank = eng.cranking(e, es)          # on, but no torque and no map fuel yet
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
     on = es.on
-    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max)
+    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max, power_max)
     omega_des = jnp.where(on > 0.5, jnp.maximum(omega_des, e.omega_idle), es.omega)
     torque_brake, torque_shaft = eng.shaft_torque(e, on, es.omega, torque_des * on, crank)
     ratio = e.pump_drive_ratio

@@ -93,7 +93,7 @@ def engine(pp: hy.HybridPrepared, s: hy.TruckState, u: TruckInputs, nodes: hy.No
     start_fuel, start_acc, start_loss = eng.start_cost(e, started, s.engine.omega)
     on = es.on
     fire = on * (1.0 - crank)
-    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max)
+    omega_des, torque_des, _, _ = eng.operating_point(e, power_cmd, t_pump_max, omega_max, power_max)
     w0 = es.omega                                           # after a start's spin-up to idle
     # on the reference, but no faster than the engine's own shaft torque can spin the shaft up (with the pump at
     # zero displacement: a small engine pump at low pressure asks for high speeds the shaft reaches only slowly)
