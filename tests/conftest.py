@@ -41,10 +41,14 @@ def pytest_configure(config):
         os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="hydrojax-test-jax-cache-")
         config._hydrojax_cache_owner = True
     jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
+    # ... and the cache of every command under test that names none (in this process or a child), so that the suite
+    # never writes to the user's own (~/.cache/hydrojax/jax or $HYDROJAX_CACHE)
+    os.environ["HYDROJAX_CACHE"] = os.environ[_CACHE_ENV]
 
 
 def pytest_unconfigure(config):
     if getattr(config, "_hydrojax_cache_owner", False):
+        os.environ.pop("HYDROJAX_CACHE", None)
         shutil.rmtree(os.environ.pop(_CACHE_ENV), ignore_errors=True)
 
 
