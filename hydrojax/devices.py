@@ -30,8 +30,9 @@ MAX_DEFAULT_DEVICES = 8          # beyond ~8 shards a CPU batch gains little and
 # XLA CPU options, each with its reason. Recent jaxlibs hand reductions to YNNPACK, whose per-call cost is far above
 # the work of the truck step's tiny reductions (over 2-4 wheel groups, 4 allocation candidates, 18 WOT segments): at
 # batch 512 per device one [512, 4, 2] sum took 16 % of the dynamic step's kernel time (jax.profiler, jaxlib 0.10.2;
-# the known regression jax-ml/jax#37465, whose workaround this is). Off, the dynamic model runs 1.27x faster on this
-# 2-core machine (reports/bench.md), with bitwise the same results.
+# the known regression jax-ml/jax#37465, whose workaround this is). Off, the dynamic model ran 1.27x faster on this
+# 2-core machine (python -m hydrojax.bench --batches 1024 --duration 300 --repeats 3, the tree before and after in
+# one sitting: 27,774 -> 35,251 design-s/s), with bitwise the same metrics.
 CPU_FLAGS = {"xla_cpu_experimental_ynn_fusion_type": "-reduce"}
 
 

@@ -157,7 +157,7 @@ def _batched_like(tree, ref, tangents_from=None):
     depends on every floating leaf of it, in the branch the select never takes: under ``grad`` a carry whose
     tangent enters zero and leaves non-zero makes JAX differentiate the body again in the same way (the smoke
     tuning's gradient: 11.7 s of tracing -> 8.1 s, bitwise the same gradient). Values and gradients are
-    unchanged: the taken branch is the leaf itself, and XLA folds the select away."""
+    unchanged: the taken branch is the leaf itself. The tie is built once per run, before the scan."""
     flag = jnp.any(jnp.isnan(ref)) | True                       # a scalar, whatever ref's shape
     if tangents_from is None:
         return jax.tree_util.tree_map(lambda a: jnp.where(flag, a, a), tree)

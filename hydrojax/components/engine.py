@@ -219,7 +219,8 @@ def max_power(p: EngineParams, t_pump_max, omega_max):
 def operating_point(p: EngineParams, power_cmd, t_pump_max, omega_max, power_max=None):
     """``(omega_des rad/s, torque_des N m, power W, fuel_rate kg/s)`` for a commanded brake power (W);
     ``power_max``: :func:`max_power` at these limits where the caller has it already (XLA did not merge the two
-    copies: each took about 8 % of the dynamic step's kernel time, jax.profiler at batch 512 per device).
+    copies: each took about 8 % of the dynamic step's kernel time, jax.profiler at batch 512 per device, YNNPACK
+    reductions on).
 
     The min-BSFC point where feasible; else the least-fuel feasible point (line speed clipped to
     ``[P/t_pump_max, min(omega_max, WOT end)]``, exact for iso-power-unimodal fuel and unimodal WOT power); where the
